@@ -42,7 +42,9 @@ class SASAgent(BaseAgent):
         config: thresholds and K (see ``DEFAULTS``; unknown keys are ignored here).
     """
 
-    def __init__(self, action_space: Any, table: ActionTable, policy: TableOrderPolicy | MLPPolicy, config: dict) -> None:
+    def __init__(
+        self, action_space: Any, table: ActionTable, policy: TableOrderPolicy | MLPPolicy, config: dict
+    ) -> None:
         super().__init__(action_space)
         self.table, self.policy = table, policy
         cfg = {**DEFAULTS, **{k: config[k] for k in DEFAULTS if k in config}}

@@ -6,7 +6,8 @@ in that order. Normalisation statistics live with the weights (``weights.npz``),
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

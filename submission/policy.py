@@ -11,8 +11,9 @@ Two modes, named by ``"policy"`` in config.json:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

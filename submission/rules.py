@@ -9,7 +9,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 
@@ -17,7 +18,7 @@ import numpy as np
 def sub_slices(sub_info: np.ndarray) -> list[slice]:
     """The topo_vect positions of each substation (grid2op orders topo_vect by substation)."""
     ends = np.cumsum(sub_info)
-    return [slice(int(e - n), int(e)) for n, e in zip(sub_info, ends)]
+    return [slice(int(e - n), int(e)) for n, e in zip(sub_info, ends, strict=True)]
 
 
 def needs_action(obs: Any, do_nothing_risk: float | None, rho_threshold: float) -> bool:
@@ -62,13 +63,13 @@ def reverts(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
         if cooldown[sub] > 0 or not np.any(local > 1):
             continue
         target = np.where(local > 0, 1, 0).astype(int)  # 0 leaves disconnected elements alone
-        result.append((f"revert:{action_space.name_sub[sub]}", action_space({"set_bus": {"substations_id": [(sub, target)]}})))
+        result.append(
+            (f"revert:{action_space.name_sub[sub]}", action_space({"set_bus": {"substations_id": [(sub, target)]}}))
+        )
     return result
 
 
-def table_candidates(
-    obs: Any, table: Any, indices: np.ndarray, action_space: Any
-) -> Iterator[tuple[str, Any]]:
+def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[str, Any]]:
     """Table actions in ``indices`` order, pre-filtered before any simulation.
 
     Drops actions on a substation in cooldown and actions that would not change the topology; strips the bus

@@ -1,0 +1,294 @@
+"""Build the SAS action-space table (paper section 4.2) by brute-force simulation at critical states.
+
+Play training scenarios (env seeds >= 10000). At every *critical* state — a line above ``--critical-rho``,
+do-nothing simulated to end the game, or a line attack in the last step — simulate the unitary topology actions
+of the substations nearest the most loaded lines first, widening ring by ring until the per-state budget is
+spent (substations with very many configurations are sampled). The collector then plays the best action found,
+so episodes go on and reach more critical states. Actions are ranked by how often they resolve a state
+(risk < 1 and better than do-nothing) and then by their total risk reduction; the best ``--keep`` form the table.
+
+Every state's results are appended to ``states.jsonl`` (resumable: finished episodes are skipped) and the
+final ``labels.npz`` holds features and per-action risks over the table: the imitation labels of
+``training/pretrain.py``.
+
+    python -m training.action_set --env l2rpn_neurips_2020_track1 --episodes 8 --keep 500 \\
+        --out runs/table_track1 --install submission/models/l2rpn_neurips_2020_track1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from submission.features import DEFAULT_ATTRIBUTES, extract
+from submission.rules import reconnections
+from submission.search import simulated_risk
+from training.manifest import command_line, update_manifest
+from training.scenarios import check_training_seed, make_env, mixes
+
+
+@dataclass
+class BuildArgs:
+    env: str
+    """environment name (bundled test env by default) or path"""
+    episodes: int
+    """episodes to play (per mix for multimix envs); episode i plays scenario i % n_scenarios"""
+    seed: int
+    """first env seed (>= 10000); episode i uses seed + i"""
+    budget: int
+    """simulate calls per critical state"""
+    sub_cap: int
+    """at most this many actions of one substation per state (larger substations are sampled)"""
+    critical_rho: float
+    """a state is critical when max rho reaches this"""
+    max_steps: int
+    """stop an episode after this many steps (-1: play it to the end)"""
+
+
+def action_key(action_dict: dict) -> str:
+    """Canonical text of an action dict (JSON, sorted keys): the identity of an action across states."""
+    return json.dumps(action_dict, sort_keys=True)
+
+
+def substation_rings(env: Any, start_subs: list[int]) -> list[int]:
+    """Substations ordered by graph distance (lines as edges) from ``start_subs``, nearest first."""
+    neighbours: dict[int, set[int]] = {s: set() for s in range(env.n_sub)}
+    for a, b in zip(env.line_or_to_subid, env.line_ex_to_subid, strict=True):
+        neighbours[int(a)].add(int(b))
+        neighbours[int(b)].add(int(a))
+    order, seen, queue = [], set(start_subs), deque(start_subs)
+    while queue:
+        sub = queue.popleft()
+        order.append(sub)
+        for n in sorted(neighbours[sub]):
+            if n not in seen:
+                seen.add(n)
+                queue.append(n)
+    return order + [s for s in range(env.n_sub) if s not in seen]
+
+
+def candidate_actions(env: Any, obs: Any, per_sub: list[list[Any]], args: BuildArgs, rng: np.random.Generator):
+    """Unitary topology actions nearest the most loaded lines first, up to the budget."""
+    hottest = np.argsort(-obs.rho)[:3]
+    start = sorted(
+        {int(env.line_or_to_subid[line]) for line in hottest} | {int(env.line_ex_to_subid[line]) for line in hottest}
+    )
+    chosen: list[Any] = []
+    for sub in substation_rings(env, start):
+        if obs.time_before_cooldown_sub[sub] > 0 or not per_sub[sub]:
+            continue
+        acts = per_sub[sub]
+        if len(acts) > args.sub_cap:
+            acts = [acts[i] for i in rng.choice(len(acts), size=args.sub_cap, replace=False)]
+        chosen.extend(acts[: args.budget - len(chosen)])
+        if len(chosen) >= args.budget:
+            break
+    return chosen
+
+
+def is_critical(obs: Any, dn_risk: float | None, critical_rho: float) -> bool:
+    attacked = getattr(obs, "time_since_last_attack", None)
+    just_attacked = attacked is not None and np.any(np.asarray(attacked) == 0)
+    return dn_risk is None or float(obs.rho.max()) >= critical_rho or bool(just_attacked)
+
+
+def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
+    """One collector episode; returns one record per critical state."""
+    args, episode, mix = job
+    env = make_env(args.env)
+    env = next(e for e in mixes(env) if mix is None or e.env_name == mix) if mix else env
+    seed = check_training_seed(args.seed + episode)
+    rng = np.random.default_rng(seed)
+    asp = env.action_space
+    per_sub = [asp.get_all_unitary_topologies_set(asp, sub_id=s) for s in range(env.n_sub)]
+    env.set_id(episode % len(env.chronics_handler.subpaths))
+    env.seed(seed)
+    obs = env.reset()
+    records, done, step = [], False, 0
+    do_nothing = asp({})
+    while not done and (args.max_steps < 0 or step < args.max_steps):
+        dn_risk = simulated_risk(obs, do_nothing)
+        action = do_nothing
+        if is_critical(obs, dn_risk, args.critical_rho):
+            record, action = brute_force(env, obs, dn_risk, per_sub, args, rng)
+            record.update(episode=episode, mix=mix, seed=seed, step=step, scenario=env.chronics_handler.get_name())
+            records.append(record)
+        else:
+            reco = [(simulated_risk(obs, a), a) for _, a in reconnections(obs, asp, 0)]
+            reco = [(r, a) for r, a in reco if r is not None and r < args.critical_rho]
+            if reco:
+                action = min(reco, key=lambda x: x[0])[1]
+        obs, _, done, _ = env.step(action)
+        step += 1
+    return records
+
+
+def brute_force(env: Any, obs: Any, dn_risk: float | None, per_sub, args: BuildArgs, rng) -> tuple[dict, Any]:
+    """Simulate the candidate actions at one state; the record and the best action to play."""
+    results: dict[str, float] = {}
+    best_risk, best_action = (math.inf if dn_risk is None else dn_risk), env.action_space({})
+    for action in candidate_actions(env, obs, per_sub, args, rng):
+        value = simulated_risk(obs, action)
+        if value is None:
+            continue
+        results[action_key(action.as_serializable_dict())] = round(value, 5)
+        if value < best_risk:
+            best_risk, best_action = value, action
+    record = {
+        "dn_risk": dn_risk,
+        "max_rho": float(obs.rho.max()),
+        "features": [round(float(x), 5) for x in extract(obs, DEFAULT_ATTRIBUTES)],
+        "results": results,
+    }
+    return record, best_action
+
+
+def rank_actions(records: list[dict], keep: int) -> list[tuple[str, int, float]]:
+    """(key, states resolved, total risk reduction) of the best ``keep`` actions."""
+    resolved: dict[str, int] = {}
+    gain: dict[str, float] = {}
+    for rec in records:
+        base = 2.0 if rec["dn_risk"] is None else rec["dn_risk"]
+        for key, value in rec["results"].items():
+            if value < base:
+                gain[key] = gain.get(key, 0.0) + (base - value)
+                if value < 1.0:
+                    resolved[key] = resolved.get(key, 0) + 1
+    ranked = sorted(gain, key=lambda k: (-resolved.get(k, 0), -gain[k], k))
+    return [(k, resolved.get(k, 0), round(gain[k], 5)) for k in ranked[:keep]]
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# CLI: collect (resumable), rank, write the table, the labels, and optionally install into a model folder
+# ---------------------------------------------------------------------------------------------------------------
+def collect(args: BuildArgs, out: Path, workers: int) -> list[dict]:
+    """Play the episodes not yet in ``out/states.jsonl``; return every state record."""
+    states, done_file = out / "states.jsonl", out / "episodes_done.json"
+    finished = set(tuple(x) for x in json.loads(done_file.read_text())) if done_file.is_file() else set()
+    env = make_env(args.env)
+    mix_names = [m.env_name for m in mixes(env)] if len(mixes(env)) > 1 else [None]
+    jobs = [(args, e, m) for m in mix_names for e in range(args.episodes) if (e, m) not in finished]
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool, tqdm(total=len(jobs), desc="episodes") as bar:
+        for (_, episode, mix), records in zip(jobs, pool.map(play_episode, jobs), strict=True):
+            with states.open("a") as f:
+                f.writelines(json.dumps(r) + "\n" for r in records)
+            finished.add((episode, mix))
+            done_file.write_text(json.dumps(sorted(finished, key=str)))
+            bar.update(1)
+    wanted = {(e, m) for m in mix_names for e in range(args.episodes)}
+    lines = states.read_text().splitlines() if states.is_file() else []
+    return [r for r in map(json.loads, lines) if (r["episode"], r["mix"]) in wanted]
+
+
+def write_labels(path: Path, records: list[dict], keys: list[str]) -> None:
+    """features (n_states, n_features) and risks (n_states, n_table; NaN = not simulated or dropped)."""
+    column = {k: i for i, k in enumerate(keys)}
+    risks = np.full((len(records), len(keys)), np.nan, dtype=np.float32)
+    for row, rec in enumerate(records):
+        for key, value in rec["results"].items():
+            if key in column:
+                risks[row, column[key]] = value
+    features = np.asarray([r["features"] for r in records], dtype=np.float32)
+    dn = np.asarray([np.nan if r["dn_risk"] is None else r["dn_risk"] for r in records], dtype=np.float32)
+    np.savez_compressed(path, features=features, risks=risks, do_nothing_risk=dn)
+
+
+def install(model_dir: Path, out: Path, env: Any, env_name: str, entry: dict, thresholds: dict) -> None:
+    """Copy the table into a model folder and write its config.json (table order, K = N) and MANIFEST.json."""
+    from submission.signature import grid_signature
+
+    model_dir.mkdir(parents=True, exist_ok=True)
+    (model_dir / "actions.json").write_text((out / "actions.json").read_text())
+    config = {
+        "env_name": env_name,
+        "grid_signature": grid_signature(env.action_space),
+        "table": "actions.json",
+        "policy": "table-order",
+        "k": None,
+        "features": list(DEFAULT_ATTRIBUTES),
+        **thresholds,
+    }
+    (model_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    (model_dir / "weights.npz").unlink(missing_ok=True)  # weights belong to another table
+    update_manifest(model_dir, "action_table", entry, ["actions.json", "config.json"])
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", required=True, help="environment name (bundled test env) or path")
+    p.add_argument("--episodes", type=int, default=8, help="collector episodes (per mix on multimix envs)")
+    p.add_argument("--seed", type=int, default=10000, help="first env seed, >= 10000; episode i uses seed + i")
+    p.add_argument("--budget", type=int, default=1000, help="simulate calls per critical state")
+    p.add_argument("--sub-cap", type=int, default=300, help="max actions tried per substation per state (sampled)")
+    p.add_argument("--critical-rho", type=float, default=0.95, help="max rho at which a state is critical")
+    p.add_argument("--max-steps", type=int, default=-1, help="steps per episode (-1: to the end)")
+    p.add_argument("--keep", type=int, default=500, help="table size N (PARL: 500 track 1, 1000 track 2)")
+    p.add_argument("--workers", type=int, default=1, help="parallel episode processes")
+    p.add_argument("--out", type=Path, required=True, help="work folder: states.jsonl, actions.json, labels.npz")
+    p.add_argument("--install", type=Path, help="model folder to install actions.json/config.json/MANIFEST.json")
+    p.add_argument("--rho-threshold", type=float, default=0.95, help="config: act when max rho reaches this")
+    p.add_argument("--revert-rho", type=float, default=0.8, help="config: revert topology below this max rho")
+    p.add_argument("--early-stop-risk", type=float, default=None, help="config: stop searching below this risk")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ns = parse_args(argv)
+    try:
+        args = BuildArgs(
+            ns.env, ns.episodes, check_training_seed(ns.seed), ns.budget, ns.sub_cap, ns.critical_rho, ns.max_steps
+        )
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    ns.out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    records = collect(args, ns.out, ns.workers)
+    ranked = rank_actions(records, ns.keep)
+    if not ranked:
+        print("error: no critical state produced an improving action; play more episodes", file=sys.stderr)
+        return 1
+    env = make_env(ns.env)
+    from submission.actions import save_table
+
+    keys = [k for k, _, _ in ranked]
+    meta = {"ranking": [{"resolved": r, "gain": g} for _, r, g in ranked], "n_states": len(records)}
+    save_table(ns.out / "actions.json", [json.loads(k) for k in keys], env.action_space, meta)
+    write_labels(ns.out / "labels.npz", records, keys)
+    wall = round(time.time() - start, 1)
+    print(f"{len(records)} critical states, {len(keys)} actions kept, {wall} s (this call)")
+    if ns.install:
+        entry = {
+            "command": command_line(),
+            "data": {
+                **asdict(args),
+                "keep": ns.keep,
+                "n_states": len(records),
+                "grid2op": __import__("grid2op").__version__,
+            },
+            "wall_seconds_last_call": wall,
+        }
+        thresholds = {
+            "rho_threshold": ns.rho_threshold,
+            "revert_rho": ns.revert_rho,
+            "early_stop_risk": ns.early_stop_risk,
+            "maintenance_horizon": 12,
+        }
+        install(ns.install, ns.out, env, ns.env, entry, thresholds)
+        print(f"installed into {ns.install}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
