@@ -106,8 +106,7 @@ def is_critical(obs: Any, dn_risk: float | None, critical_rho: float) -> bool:
 def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
     """One collector episode; returns one record per critical state."""
     args, episode, mix = job
-    env = make_env(args.env)
-    env = next(e for e in mixes(env) if mix is None or e.env_name == mix) if mix else env
+    env = mixes(make_env(args.env))[mix]
     seed = check_training_seed(args.seed + episode)
     rng = np.random.default_rng(seed)
     asp = env.action_space
@@ -177,7 +176,7 @@ def collect(args: BuildArgs, out: Path, workers: int) -> list[dict]:
     states, done_file = out / "states.jsonl", out / "episodes_done.json"
     finished = set(tuple(x) for x in json.loads(done_file.read_text())) if done_file.is_file() else set()
     env = make_env(args.env)
-    mix_names = [m.env_name for m in mixes(env)] if len(mixes(env)) > 1 else [None]
+    mix_names = list(mixes(env))
     jobs = [(args, e, m) for m in mix_names for e in range(args.episodes) if (e, m) not in finished]
     with ProcessPoolExecutor(max_workers=max(1, workers)) as pool, tqdm(total=len(jobs), desc="episodes") as bar:
         for (_, episode, mix), records in zip(jobs, pool.map(play_episode, jobs), strict=True):

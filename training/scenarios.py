@@ -38,8 +38,8 @@ def make_env(name: str, test: bool = True, **kwargs: Any) -> Any:
         return grid2op.make(name, test=test, backend=LightSimBackend(), **kwargs)
 
 
-def mixes(env: Any) -> list[Any]:
-    """The mixes of a multimix environment (track 2), or ``[env]`` for a plain one."""
+def mixes(env: Any) -> dict[str | None, Any]:
+    """Mix name -> environment for a multimix environment (track 2); ``{None: env}`` for a plain one."""
     if hasattr(env, "keys") and callable(env.keys):
-        return [env[m] for m in env.keys()]
-    return [env]
+        return {str(m): env[m] for m in env.keys()}
+    return {None: env}

@@ -1,0 +1,150 @@
+"""The SAS agent on real bundled grids: legal actions, fallbacks, determinism, the safety rules."""
+
+import numpy as np
+import pytest
+from helpers import MODELS, SUBMISSION, env
+
+from submission import make_agent
+from submission.loader import load_agent
+from submission.rules import reverts, table_candidates
+
+CASE14 = "l2rpn_case14_sandbox"
+
+
+def play(agent, e, seed, steps):
+    """Actions chosen and env infos over ``steps`` steps of an episode with env seed ``seed``."""
+    e.set_id(0)
+    e.seed(seed)
+    obs = e.reset()
+    agent.reset(obs)
+    agent.seed(seed)
+    chosen, infos = [], []
+    for _ in range(steps):
+        action = agent.act(obs, 0.0, False)
+        chosen.append(action)
+        obs, _, done, info = e.step(action)
+        infos.append(info)
+        if done:
+            break
+    return chosen, infos
+
+
+def eager_agent(e, **overrides):
+    """An agent that searches at every step (threshold 0), so that the search is exercised."""
+    return load_agent(e.action_space, MODELS / CASE14, {"rho_threshold": 0.0, **overrides})
+
+
+def test_actions_are_legal_and_searches_happen():
+    e = env(CASE14)
+    agent = eager_agent(e)
+    chosen, infos = play(agent, e, seed=1, steps=40)
+    assert len(chosen) == 40 and agent.n_searches == 40 and agent.n_simulate > 40
+    assert not any(i["is_illegal"] or i["is_ambiguous"] for i in infos)
+    assert any(a != e.action_space({}) for a in chosen)
+
+
+def test_falls_back_to_do_nothing_when_every_candidate_fails(monkeypatch):
+    e = env(CASE14)
+    agent = eager_agent(e)
+    e.seed(0)
+    obs = e.reset()
+    monkeypatch.setattr(type(obs), "simulate", lambda self, action, *a, **k: (_ for _ in ()).throw(RuntimeError()))
+    assert agent.act(obs, 0.0) == e.action_space({})
+    assert agent.last_label == "do-nothing" and agent.n_simulate > 1
+
+
+def test_act_never_raises(monkeypatch):
+    e = env(CASE14)
+    agent = eager_agent(e)
+    obs = e.reset()
+    monkeypatch.setattr(agent.policy, "scores", lambda obs: 1 / 0)
+    assert agent.act(obs, 0.0) == e.action_space({})
+    assert agent.last_label.startswith("fallback")
+
+
+def test_seeded_runs_are_identical():
+    e = env(CASE14)
+    first, _ = play(eager_agent(e), e, seed=3, steps=30)
+    second, _ = play(eager_agent(e), e, seed=3, steps=30)
+    assert first == second
+
+
+def test_k_limits_the_action_set():
+    e = env(CASE14)
+    agent = eager_agent(e, k=3, early_stop_risk=None)
+    e.seed(0)
+    obs = e.reset()
+    agent.act(obs, 0.0)
+    assert agent.n_simulate <= 1 + 3  # do-nothing + at most K candidates (no line is out)
+
+
+def test_safe_grid_does_not_search():
+    e = env(CASE14)
+    agent = load_agent(e.action_space, MODELS / CASE14, {"rho_threshold": 5.0})
+    play(agent, e, seed=0, steps=10)
+    assert agent.n_searches == 0 and agent.n_simulate == 10  # only do-nothing is simulated
+
+
+def test_prefilter_drops_cooldown_and_no_op_and_strips_disconnected():
+    e = env(CASE14)
+    agent = eager_agent(e)
+    obs = e.reset()
+    table, asp = agent.table, e.action_space
+    all_idx = np.arange(len(table))
+    kept = [label for label, _ in table_candidates(obs, table, all_idx, asp)]
+    changes = [
+        np.any((t > 0) & (t != obs.topo_vect[table.sub_slices[s]]))
+        for s, t in zip(table.sub_ids, table.targets, strict=True)
+    ]
+    assert kept == [f"table:{i}" for i in np.flatnonzero(changes)] and 0 < len(kept)
+    sub = int(table.sub_ids[0])
+    obs.time_before_cooldown_sub[sub] = 2
+    kept = {label for label, _ in table_candidates(obs, table, all_idx, asp)}
+    assert all(f"table:{i}" not in kept for i in np.flatnonzero(table.sub_ids == sub))
+    obs.time_before_cooldown_sub[sub] = 0
+    where = table.sub_slices[sub]
+    obs.topo_vect[where] = np.where(table.targets[0] > 0, table.targets[0], obs.topo_vect[where])
+    assert "table:0" not in {label for label, _ in table_candidates(obs, table, all_idx, asp)}
+
+
+def test_prefilter_strips_bus_assignments_of_disconnected_elements():
+    e = env(CASE14)
+    table = eager_agent(e).table
+    for i in range(len(table)):
+        obs = e.reset()
+        where = table.sub_slices[int(table.sub_ids[i])]
+        set_positions = where.start + np.flatnonzero(table.targets[i] > 0)
+        obs.topo_vect[set_positions[0]] = -1
+        (label, action), *_ = list(table_candidates(obs, table, np.array([i]), e.action_space)) or [(None, None)]
+        if action is not None:
+            break
+    else:
+        pytest.fail("no table action stays a change once one of its elements is disconnected")
+    set_bus = np.asarray(action.set_bus)
+    assert label == f"table:{i}" and set_bus[set_positions[0]] == 0
+    assert np.array_equal(set_bus[set_positions[1:]], table.targets[i][table.targets[i] > 0][1:])
+
+
+def test_revert_targets_bus_one_only_for_connected_elements():
+    e = env(CASE14)
+    obs = e.reset()
+    assert reverts(obs, e.action_space) == []
+    sub = 1
+    where = slice(int(e.sub_info[:sub].sum()), int(e.sub_info[: sub + 1].sum()))
+    obs.topo_vect[where.start] = 2
+    obs.topo_vect[where.start + 1] = -1
+    ((label, action),) = reverts(obs, e.action_space)
+    target = np.asarray(action.set_bus)[where]
+    assert label.startswith("revert:") and target[0] == 1 and target[1] == 0 and np.all(target[2:] == 1)
+
+
+@pytest.mark.parametrize("name", ["l2rpn_neurips_2020_track1", "l2rpn_neurips_2020_track2"])
+def test_competition_grids_play_legal_steps(name):
+    if not any(m.name == name for m in MODELS.iterdir()):
+        pytest.skip(f"no model folder for {name}")
+    made = env(name)
+    envs = [made[m] for m in made.keys()] if hasattr(made, "keys") else [made]
+    for e in envs:
+        agent = make_agent(e, SUBMISSION)
+        _, infos = play(agent, e, seed=0, steps=5)
+        assert len(infos) == 5 and not any(i["is_illegal"] for i in infos)

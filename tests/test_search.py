@@ -1,0 +1,132 @@
+"""Risk and candidate filtering of the search, on hand-made simulate results (no grid needed)."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from submission.search import STRESS_FAILURE_RISK, Evaluator, risk, search, simulated_risk
+
+
+def sim_obs(rho):
+    return SimpleNamespace(rho=np.asarray(rho, dtype=np.float32))
+
+
+def ok_info(**kw):
+    return {"is_illegal": False, "is_ambiguous": False, "exception": [], **kw}
+
+
+class FakeObs:
+    """``simulate`` answers from a table: action name -> (rho, done, info) or an exception to raise."""
+
+    def __init__(self, outcomes):
+        self.outcomes = outcomes
+        self.calls = []
+
+    def simulate(self, action):
+        self.calls.append(action)
+        out = self.outcomes[action]
+        if isinstance(out, Exception):
+            raise out
+        rho, done, info = out
+        return sim_obs(rho), 0.0, done, info
+
+
+def test_risk_is_max_rho():
+    assert risk(sim_obs([0.2, 0.91, 0.5])) == pytest.approx(0.91)
+
+
+@pytest.mark.parametrize("rho", [[0.2, np.nan], [np.inf, 0.1], []])
+def test_risk_of_nan_or_empty_is_infinite(rho):
+    assert risk(sim_obs(rho)) == math.inf
+
+
+@pytest.mark.parametrize(
+    "outcome",
+    [
+        ([0.5], True, ok_info()),  # game over
+        ([0.5], False, ok_info(is_illegal=True)),
+        ([0.5], False, ok_info(is_ambiguous=True)),
+        ([0.5], False, ok_info(exception=[RuntimeError("diverged")])),
+        ([np.nan, 0.5], False, ok_info()),
+        RuntimeError("backend crashed"),
+    ],
+    ids=["done", "illegal", "ambiguous", "exception", "nan", "raises"],
+)
+def test_bad_candidates_are_dropped(outcome):
+    assert simulated_risk(FakeObs({"a": outcome}), "a") is None
+
+
+def test_search_picks_minimum_risk_that_beats_do_nothing():
+    obs = FakeObs(
+        {
+            "a": ([1.1], False, ok_info()),
+            "b": ([0.7], False, ok_info(is_illegal=True)),  # lowest rho but illegal
+            "c": ([0.9], False, ok_info()),
+            "d": ([0.95], False, ok_info()),
+        }
+    )
+    found = search(obs, [(x, x) for x in "abcd"], Evaluator(), baseline_risk=1.2)
+    assert found.label == "c" and found.risk == pytest.approx(0.9) and found.n_candidates == 4
+
+
+def test_search_returns_none_when_nothing_beats_do_nothing():
+    obs = FakeObs({"a": ([1.3], False, ok_info()), "b": ([1.2], False, ok_info())})
+    assert search(obs, [("a", "a"), ("b", "b")], Evaluator(), baseline_risk=1.2) is None
+
+
+def test_search_when_do_nothing_fails_takes_any_valid_candidate():
+    obs = FakeObs({"a": ([1.9], False, ok_info()), "b": RuntimeError("x")})
+    found = search(obs, [("a", "a"), ("b", "b")], Evaluator(), baseline_risk=None)
+    assert found.label == "a"
+
+
+def test_early_stop_skips_remaining_candidates():
+    obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abc", [0.95, 0.6, 0.1], strict=True)})
+    ev = Evaluator()
+    found = search(obs, [(x, x) for x in "abc"], ev, baseline_risk=1.5, early_stop_risk=0.7)
+    assert found.label == "b" and obs.calls == ["a", "b"] and ev.n_simulate == 2
+
+
+def test_evaluator_tracks_best_so_far_and_counts_calls():
+    obs = FakeObs({"a": ([0.8], False, ok_info()), "b": ([0.6], False, ok_info()), "c": ([0.7], True, ok_info())})
+    ev = Evaluator()
+    for a in "abc":
+        ev(obs, a)
+    assert ev.best_action == "b" and ev.best_risk == pytest.approx(0.6) and ev.n_simulate == 3
+    ev.start_step()
+    assert ev.best_action is None and ev.n_simulate == 3
+
+
+class StressObs(FakeObs):
+    def simulate(self, action):
+        if isinstance(action, tuple):  # action + stress
+            return super().simulate(action[0] + "+stress")
+        return super().simulate(action)
+
+
+class Act(str):
+    def __add__(self, other):
+        return (str(self), other)
+
+
+def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
+    obs = StressObs(
+        {
+            "fragile": ([0.5], False, ok_info()),
+            "fragile+stress": ([0.5], True, ok_info()),  # game over once the line is out
+            "robust": ([0.8], False, ok_info()),
+            "robust+stress": ([0.9], False, ok_info()),
+        }
+    )
+    ev = Evaluator(stress="stress")
+    assert ev(obs, Act("fragile")) == STRESS_FAILURE_RISK
+    assert ev(obs, Act("robust")) == pytest.approx(0.9)
+    found = search(obs, [("fragile", Act("fragile")), ("robust", Act("robust"))], ev, baseline_risk=None)
+    assert found.label == "robust"
+
+
+def test_stress_combination_that_is_illegal_falls_back_to_plain_risk():
+    obs = StressObs({"reco": ([0.7], False, ok_info()), "reco+stress": ([0.1], False, ok_info(is_illegal=True))})
+    assert Evaluator(stress="stress")(obs, Act("reco")) == pytest.approx(0.7)
