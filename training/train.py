@@ -1,0 +1,440 @@
+"""The ES learner (paper section 4.3, Algorithm 1): train the SAS policy network by evolution strategies.
+
+Each iteration draws ``pairs`` noise indices and episode specs, has the workers (``training/workers.py``) play the
+shipped agent at θ ± σε on them, turns the returns into the centered-rank gradient estimate and takes one Adam
+step (ES maximises return; see ``training/es.py``). Every ``validate_every`` iterations the unperturbed θ plays
+fixed validation episodes (seeds >= 50000) and the best validated θ is kept. Each iteration writes a checkpoint
+(``checkpoint.npz`` + ``checkpoint.json``, no pickle) and a CSV row; ``--resume`` continues bit-identically. The
+end exports ``weights.npz``, ``config.json`` and the ``training`` stage of ``MANIFEST.json`` into ``--model-dir``.
+
+    python -m training.train --env l2rpn_case14_sandbox --iterations 50 --pairs 16 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import csv
+import dataclasses
+import inspect
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # `python training/train.py` as well as `python -m training.train`
+    sys.path.insert(0, str(ROOT))
+
+from submission.features import extract  # noqa: E402
+from submission.loader import read_config  # noqa: E402
+from submission.policy import load_params  # noqa: E402
+from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
+from training.manifest import command_line, update_manifest  # noqa: E402
+from training.model import flat_to_params, normalisation_stats, params_to_flat  # noqa: E402
+from training.scenarios import VALIDATION_SEED_START, check_training_seed, make_env, mixes  # noqa: E402
+from training.workers import EpisodeSpec, LocalPool, RayPool, scenario_counts  # noqa: E402
+
+LOG_FIELDS = ["iteration", "mean_fitness", "max_fitness", "validation_return", "episodes", "wall_s", "env_steps_per_s"]
+
+
+@dataclass
+class Args:
+    env: str = "l2rpn_case14_sandbox"
+    """grid2op environment to train on (made with LightSimBackend, offline test data)"""
+    model_dir: str | None = None
+    """model folder (config.json, actions.json) to roll out and to export into; default submission/models/<env>"""
+    iterations: int = 100
+    """ES iterations (generations) in total, counting those of a resumed run"""
+    pairs: int = 16
+    """mirrored pairs per iteration: 2 x pairs episodes"""
+    sigma: float = 0.02
+    """standard deviation of the parameter noise"""
+    lr: float = 0.01
+    """Adam step size"""
+    l2: float = 0.005
+    """L2 weight decay coefficient of the Adam update"""
+    train_k: int = 10
+    """K (policy candidates simulated per search) while training"""
+    eval_k: int = 20
+    """K written to config.json for the shipped agent"""
+    workers: int = 0
+    """rollout workers: 0 runs in-process without Ray; N starts N Ray actors"""
+    ray_address: str | None = None
+    """join this existing Ray cluster (e.g. 'auto' or 'host:6379') instead of starting a local one"""
+    episode_steps: int = 288
+    """maximum steps of a training or validation episode (288 = one day at 5 minutes)"""
+    out: str | None = None
+    """run folder for checkpoints, the CSV log and the plot; default runs/es_<env>"""
+    resume: bool = False
+    """continue from the checkpoint in --out (bit-identical to an uninterrupted run with the same flags)"""
+    init: str | None = None
+    """initial weights: a weights.npz (e.g. from training/pretrain.py) or a folder holding one"""
+    validate_every: int = 5
+    """validate the unperturbed θ every V iterations (and at iteration 0 and the last one)"""
+    validation_episodes: int = 4
+    """validation episodes, on seeds >= 50000, fixed for the whole run"""
+    hidden: tuple[int, int, int] = (64, 64, 64)
+    """widths of the three hidden layers of a fresh network (ignored with --init)"""
+    seed: int = 10000
+    """seed of the learner (noise indices, episode specs, network init); training seeds are drawn from [seed, 50000)"""
+    noise_size: int = 25_000_000
+    """float32 entries of the shared noise table (must exceed the number of parameters)"""
+    norm_steps: int = 300
+    """do-nothing steps on training seeds used for the feature normalisation of a fresh network"""
+    export: bool = False
+    """only export the best validated θ of the checkpoint in --out into --model-dir, without training"""
+    json: bool = False
+    """print the final summary as JSON"""
+
+    def __post_init__(self) -> None:
+        check_training_seed(self.seed)
+        if self.seed >= VALIDATION_SEED_START:
+            raise ValueError(f"--seed must be below {VALIDATION_SEED_START} (validation seeds start there)")
+        for name in ("pairs", "episode_steps", "validate_every", "validation_episodes", "noise_size"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if self.sigma <= 0 or self.lr <= 0 or self.l2 < 0 or self.workers < 0 or self.iterations < 0:
+            raise ValueError("need --sigma > 0, --lr > 0, --l2 >= 0, --workers >= 0, --iterations >= 0")
+        self.hidden = tuple(int(h) for h in self.hidden)
+        self.model_dir = str(Path(self.model_dir or ROOT / "submission" / "models" / self.env))
+        self.out = str(Path(self.out or ROOT / "runs" / f"es_{self.env}"))
+
+
+def _field_docs() -> dict[str, str]:
+    """The docstring under each ``Args`` field, for ``--help``."""
+    body = ast.parse(inspect.getsource(Args)).body[0].body
+    return {
+        a.target.id: b.value.value
+        for a, b in zip(body, body[1:], strict=False)
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+    }
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    docs = _field_docs()
+    for f in dataclasses.fields(Args):
+        flag, default = "--" + f.name.replace("_", "-"), f.default
+        if isinstance(default, bool):
+            parser.add_argument(flag, action="store_true", help=docs[f.name])
+        elif isinstance(default, tuple):
+            parser.add_argument(flag, type=int, nargs=len(default), default=default, help=f"{docs[f.name]} {default}")
+        else:
+            kind = str if default is None else type(default)
+            parser.add_argument(flag, type=kind, default=default, help=f"{docs[f.name]} (default: {default})")
+    return Args(**vars(parser.parse_args(argv)))
+
+
+# -- episodes --------------------------------------------------------------------------------------------------------
+def draw_specs(rng: np.random.Generator, counts: dict, n: int, steps: int, low: int, high: int) -> list[EpisodeSpec]:
+    """``n`` episode specs: a random mix, time series, env seed in [low, high) and start offset."""
+    names = sorted(counts, key=str)
+    specs = []
+    for _ in range(n):
+        mix = names[int(rng.integers(len(names)))]
+        n_series, length = counts[mix]
+        start = int(rng.integers(0, max(1, length - steps + 1)))
+        specs.append(EpisodeSpec(int(rng.integers(n_series)), int(rng.integers(low, high)), start, steps, mix))
+    return specs
+
+
+def validation_specs(counts: dict, n: int, steps: int) -> list[EpisodeSpec]:
+    """Fixed validation episodes: seeds 50000, 50001, …; the same for every run with the same env."""
+    rng = np.random.default_rng(VALIDATION_SEED_START)
+    specs = draw_specs(rng, counts, n, steps, VALIDATION_SEED_START, VALIDATION_SEED_START + 1)
+    return [s._replace(seed=VALIDATION_SEED_START + j) for j, s in enumerate(specs)]
+
+
+def observation_features(env: Any, attributes: list[str], n_steps: int, seed: int) -> np.ndarray:
+    """Features of ``n_steps`` observations of do-nothing episodes on training seeds ``seed, seed + 1, …``."""
+    rows: list[np.ndarray] = []
+    envs = list(mixes(env).values())
+    for episode in range(n_steps):
+        e = envs[episode % len(envs)]
+        obs, done = e.reset(seed=seed + episode, options={"time serie id": episode}), False
+        while not done and len(rows) < n_steps:
+            rows.append(extract(obs, attributes))
+            obs, _, done, _ = e.step(e.action_space({}))
+        if len(rows) >= n_steps:
+            break
+    return np.stack(rows)
+
+
+# -- state: initial, checkpoint, export --------------------------------------------------------------------------------
+def initial_params(args: Args, env: Any, config: dict, n_actions: int) -> dict[str, np.ndarray]:
+    """Submission-layout arrays of the starting policy: from --init, else a fresh seeded PolicyNet."""
+    if args.init:
+        path = Path(args.init)
+        return load_params(path / "weights.npz" if path.is_dir() else path)
+    import torch
+
+    from training.model import PolicyNet
+
+    feats = observation_features(env, config["features"], args.norm_steps, args.seed)
+    mean, std = normalisation_stats(feats)
+    torch.manual_seed(args.seed)
+    return PolicyNet(feats.shape[1], n_actions, args.hidden, mean, std).to_params()
+
+
+def save_checkpoint(out: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
+    """Write ``checkpoint.npz`` then ``checkpoint.json`` atomically; the json names the iteration."""
+    np.savez(out / "checkpoint.tmp.npz", **arrays)
+    os.replace(out / "checkpoint.tmp.npz", out / "checkpoint.npz")
+    (out / "checkpoint.tmp.json").write_text(json.dumps(meta, indent=1))
+    os.replace(out / "checkpoint.tmp.json", out / "checkpoint.json")
+
+
+def load_checkpoint(out: Path) -> tuple[dict[str, np.ndarray], dict]:
+    if not (out / "checkpoint.json").is_file():
+        raise FileNotFoundError(f"--resume/--export: no checkpoint in {out}; run without --resume first")
+    with np.load(out / "checkpoint.npz", allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    return arrays, json.loads((out / "checkpoint.json").read_text())
+
+
+def export(args: Args, template: dict, best_theta: np.ndarray, meta: dict) -> Path:
+    """Write the best validated θ as ``weights.npz`` and point ``config.json`` and ``MANIFEST.json`` at it."""
+    model_dir = Path(args.model_dir)
+    params = flat_to_params(best_theta, template)
+    np.savez(model_dir / "weights.npz", **params)
+    config = read_config(model_dir)
+    hidden = [int(params[f"W{i}"].shape[1]) for i in range(3)]
+    config.update({"policy": "learned", "k": args.eval_k, "weights": "weights.npz", "hidden": hidden})
+    (model_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
+    data = {
+        "env": args.env,
+        "train_seeds": [args.seed, VALIDATION_SEED_START],
+        "validation_seeds": [VALIDATION_SEED_START, VALIDATION_SEED_START + args.validation_episodes],
+        "iterations": meta["iteration"],
+        "pairs": args.pairs,
+        "sigma": args.sigma,
+        "lr": args.lr,
+        "l2": args.l2,
+        "train_k": args.train_k,
+        "episode_steps": args.episode_steps,
+        "best_validation_return": meta["best_validation"],
+        "best_iteration": meta["best_iteration"],
+        "last_validation_return": meta["last_validation"],
+        "validation_episodes": args.validation_episodes,
+    }
+    update_manifest(model_dir, "training", {"command": command_line(), "data": data}, ["weights.npz", "config.json"])
+    return model_dir / "weights.npz"
+
+
+class Learner:
+    """θ, the optimiser, the learner's generator and the best validated θ: everything a checkpoint holds."""
+
+    def __init__(self, args: Args, template: dict[str, np.ndarray]) -> None:
+        self.args, self.template = args, template
+        self.theta = params_to_flat(template)
+        self.adam = Adam(self.theta.size, lr=args.lr, l2coeff=args.l2)
+        self.rng = np.random.default_rng(args.seed)
+        self.iteration, self.episodes = 0, 0
+        self.best_theta, self.best_validation, self.best_iteration = self.theta.copy(), -np.inf, -1
+        self.last_validation = float("nan")
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        adam = {f"adam_{k}": v for k, v in self.adam.state_dict().items()}
+        tpl = {f"template_{k}": v for k, v in self.template.items()}
+        return {"theta": self.theta, "best_theta": self.best_theta, **adam, **tpl}
+
+    def meta(self) -> dict:
+        return {
+            "iteration": self.iteration,
+            "episodes": self.episodes,
+            "rng_state": self.rng.bit_generator.state,
+            "best_validation": float(self.best_validation),
+            "best_iteration": self.best_iteration,
+            "last_validation": float(self.last_validation),
+            "args": dataclasses.asdict(self.args),
+        }
+
+    @classmethod
+    def from_checkpoint(cls, args: Args, out: Path) -> Learner:
+        arrays, meta = load_checkpoint(out)
+        template = {k.removeprefix("template_"): v for k, v in arrays.items() if k.startswith("template_")}
+        for key in ("env", "noise_size", "seed", "sigma", "pairs", "episode_steps", "train_k"):
+            if meta["args"][key] != getattr(args, key):
+                print(f"warning: --{key} is {getattr(args, key)!r} but the checkpoint used {meta['args'][key]!r}")
+        self = cls(args, template)
+        self.theta, self.best_theta = arrays["theta"], arrays["best_theta"]
+        self.adam.load_state_dict({k.removeprefix("adam_"): v for k, v in arrays.items() if k.startswith("adam_")})
+        self.rng.bit_generator.state = meta["rng_state"]
+        self.iteration, self.episodes = meta["iteration"], meta["episodes"]
+        self.best_validation, self.best_iteration = meta["best_validation"], meta["best_iteration"]
+        self.last_validation = meta["last_validation"]
+        return self
+
+    def validate(self, pool: Any, specs: list[EpisodeSpec]) -> float:
+        value, _ = pool.validate(self.theta, specs)
+        self.last_validation = value
+        if value > self.best_validation:
+            self.best_theta, self.best_validation, self.best_iteration = self.theta.copy(), value, self.iteration
+        return value
+
+    def step(self, pool: Any, noise: SharedNoiseTable, counts: dict) -> dict[str, float]:
+        """One ES generation: sample, roll out, estimate the gradient, ascend it with Adam."""
+        args, dim = self.args, self.theta.size
+        indices = np.array([noise.sample_index(self.rng, dim) for _ in range(args.pairs)], dtype=np.int64)
+        specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, args.seed, VALIDATION_SEED_START)
+        start = time.perf_counter()
+        results = pool.evaluate(self.theta, indices, args.sigma, specs)
+        wall = time.perf_counter() - start
+        assert [r[0] for r in results] == indices.tolist(), "workers returned pairs out of order"
+        r_pos = np.array([r[1] for r in results], dtype=np.float64)
+        r_neg = np.array([r[2] for r in results], dtype=np.float64)
+        g = es_gradient(r_pos, r_neg, indices, noise, args.sigma, dim)
+        self.theta = self.adam.update(self.theta, g)
+        self.iteration += 1
+        self.episodes += 2 * args.pairs
+        both = np.concatenate([r_pos, r_neg])
+        steps = sum(r[3] for r in results)
+        return {"mean_fitness": float(both.mean()), "max_fitness": float(both.max()), "env_steps_per_s": steps / wall}
+
+
+# -- logging ---------------------------------------------------------------------------------------------------------
+def append_log(path: Path, row: dict, keep_until: int | None = None) -> None:
+    """Append ``row`` to the CSV; with ``keep_until`` first drop rows past that iteration (a resumed run)."""
+    rows = []
+    if path.is_file():
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    if keep_until is not None:
+        rows = [r for r in rows if int(r["iteration"]) <= keep_until]
+    rows.append({k: row.get(k, "") for k in LOG_FIELDS})
+    with path.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, LOG_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def plot_curve(log: Path, png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with log.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+
+    def series(key: str) -> tuple[list[int], list[float]]:
+        pts = [(int(r["iteration"]), float(r[key])) for r in rows if r[key] not in ("", "nan")]
+        return [p[0] for p in pts], [p[1] for p in pts]
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, style in (("mean_fitness", "-"), ("max_fitness", ":"), ("validation_return", "o-")):
+        ax.plot(*series(key), style, label=key.replace("_", " "))
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("episode return  Σ (1 − losses/load)")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+# -- the run ---------------------------------------------------------------------------------------------------------
+def make_pool(args: Args, template: dict[str, np.ndarray]) -> LocalPool | RayPool:
+    kwargs = dict(env_name=args.env, model_dir=args.model_dir, template=template, train_k=args.train_k)
+    kwargs.update(noise_size=args.noise_size, noise_seed=args.seed)
+    if args.workers == 0 and args.ray_address is None:
+        return LocalPool(**kwargs)
+    import ray
+
+    if not ray.is_initialized():
+        if args.ray_address:
+            ray.init(address=args.ray_address, runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
+        else:  # local actors inherit this environment, so they import `submission` and `training`
+            os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+            ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
+    return RayPool(max(1, args.workers), **kwargs)
+
+
+def run(args: Args) -> dict:
+    """Train (or, with ``args.export``, only export); returns the summary."""
+    from tqdm import tqdm
+
+    out, model_dir = Path(args.out), Path(args.model_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(args.env)
+    counts = scenario_counts(env)
+    if args.resume or args.export:
+        learner = Learner.from_checkpoint(args, out)
+    else:
+        config = read_config(model_dir)
+        n_actions = json.loads((model_dir / config["table"]).read_text())["n_actions"]
+        learner = Learner(args, initial_params(args, env, config, n_actions))
+    log, start_wall = out / "log.csv", time.perf_counter()
+    if not args.export and learner.iteration < args.iterations:
+        pool = make_pool(args, learner.template)
+        noise = SharedNoiseTable(args.noise_size, args.seed)
+        val_specs = validation_specs(counts, args.validation_episodes, args.episode_steps)
+        if learner.iteration == 0:
+            t0 = time.perf_counter()
+            value = learner.validate(pool, val_specs)
+            append_log(log, {"iteration": 0, "validation_return": value, "wall_s": time.perf_counter() - t0}, 0)
+            save_checkpoint(out, learner.arrays(), learner.meta())
+        bar = tqdm(range(learner.iteration, args.iterations), desc="ES", unit="it", initial=learner.iteration)
+        for _ in bar:
+            t0, keep = time.perf_counter(), learner.iteration
+            row = learner.step(pool, noise, counts)
+            it = learner.iteration
+            if it % args.validate_every == 0 or it == args.iterations:
+                row["validation_return"] = learner.validate(pool, val_specs)
+            row.update(iteration=it, episodes=learner.episodes, wall_s=time.perf_counter() - t0)
+            append_log(log, row, keep)
+            save_checkpoint(out, learner.arrays(), learner.meta())
+            bar.set_postfix(fit=f"{row['mean_fitness']:.1f}", val=f"{learner.last_validation:.1f}")
+        pool.close()
+        plot_curve(log, out / "training_curve.png")
+    weights = export(args, learner.template, learner.best_theta, learner.meta())
+    return {
+        "env": args.env,
+        "iterations": learner.iteration,
+        "episodes": learner.episodes,
+        "best_validation_return": learner.best_validation,
+        "best_iteration": learner.best_iteration,
+        "last_validation_return": learner.last_validation,
+        "n_params": int(learner.theta.size),
+        "wall_s": round(time.perf_counter() - start_wall, 1),
+        "weights": str(weights),
+        "out": str(out),
+    }
+
+
+def train(env: Any, name: str = "SAS", iterations: int = 10, save_path: str | None = None,
+          load_path: str | None = None, **kwargs: Any) -> dict:  # fmt: skip
+    """l2rpn-baselines entry point.
+
+    Args:
+        env: a grid2op environment (only its name is used: every worker makes its own).
+        name: the run's name; checkpoints go to ``runs/<name>`` unless ``out`` is given.
+        iterations: ES iterations.
+        save_path: model folder to export into (``--model-dir``); default ``submission/models/<env>``.
+        load_path: initial weights (``--init``): a weights.npz or a folder with one.
+        kwargs: any other ``Args`` field (``pairs``, ``sigma``, ``workers``, …).
+    """
+    kwargs.setdefault("out", str(ROOT / "runs" / name))
+    args = Args(env=env.env_name, iterations=iterations, model_dir=save_path, init=load_path, **kwargs)
+    return run(args)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    summary = run(args)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return
+    width = max(map(len, summary))
+    for key, value in summary.items():
+        print(f"{key:<{width}}  {value:.4g}" if isinstance(value, float) else f"{key:<{width}}  {value}")
+
+
+if __name__ == "__main__":
+    main()
