@@ -347,52 +347,63 @@ def make_pool(args: Args, template: dict[str, np.ndarray]) -> LocalPool | RayPoo
         return LocalPool(**kwargs)
     import ray
 
-    if not ray.is_initialized():
+    started = not ray.is_initialized()
+    if started:
         if args.ray_address:
             ray.init(address=args.ray_address, runtime_env={"env_vars": {"PYTHONPATH": str(ROOT)}})
         else:  # local actors inherit this environment, so they import `submission` and `training`
             os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
             ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
-    return RayPool(max(1, args.workers), **kwargs)
+    return RayPool(max(1, args.workers), shutdown=started, **kwargs)
+
+
+def train_loop(args: Args, learner: Learner, pool: Any, counts: dict, out: Path) -> None:
+    """Iterate up to ``args.iterations``: one generation, maybe a validation, a CSV row and a checkpoint each."""
+    from tqdm import tqdm
+
+    log = out / "log.csv"
+    noise = SharedNoiseTable(args.noise_size, args.seed)
+    val_specs = validation_specs(counts, args.validation_episodes, args.episode_steps)
+    if learner.iteration == 0:
+        t0 = time.perf_counter()
+        value = learner.validate(pool, val_specs)
+        append_log(log, {"iteration": 0, "validation_return": value, "wall_s": time.perf_counter() - t0}, 0)
+        save_checkpoint(out, learner.arrays(), learner.meta())
+    bar = tqdm(range(learner.iteration, args.iterations), desc="ES", unit="it", initial=learner.iteration)
+    for _ in bar:
+        t0, keep = time.perf_counter(), learner.iteration
+        row = learner.step(pool, noise, counts)
+        it = learner.iteration
+        if it % args.validate_every == 0 or it == args.iterations:
+            row["validation_return"] = learner.validate(pool, val_specs)
+        row.update(iteration=it, episodes=learner.episodes, wall_s=time.perf_counter() - t0)
+        append_log(log, row, keep)
+        save_checkpoint(out, learner.arrays(), learner.meta())
+        bar.set_postfix(fit=f"{row['mean_fitness']:.1f}", val=f"{learner.last_validation:.1f}")
 
 
 def run(args: Args) -> dict:
     """Train (or, with ``args.export``, only export); returns the summary."""
-    from tqdm import tqdm
-
     out, model_dir = Path(args.out), Path(args.model_dir)
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(args.env)
     counts = scenario_counts(env)
     if args.resume or args.export:
         learner = Learner.from_checkpoint(args, out)
+    elif (out / "checkpoint.json").is_file():
+        raise FileExistsError(f"{out} holds a checkpoint: pass --resume to continue it, or another --out")
     else:
         config = read_config(model_dir)
         n_actions = json.loads((model_dir / config["table"]).read_text())["n_actions"]
         learner = Learner(args, initial_params(args, env, config, n_actions))
-    log, start_wall = out / "log.csv", time.perf_counter()
+    start_wall = time.perf_counter()
     if not args.export and learner.iteration < args.iterations:
         pool = make_pool(args, learner.template)
-        noise = SharedNoiseTable(args.noise_size, args.seed)
-        val_specs = validation_specs(counts, args.validation_episodes, args.episode_steps)
-        if learner.iteration == 0:
-            t0 = time.perf_counter()
-            value = learner.validate(pool, val_specs)
-            append_log(log, {"iteration": 0, "validation_return": value, "wall_s": time.perf_counter() - t0}, 0)
-            save_checkpoint(out, learner.arrays(), learner.meta())
-        bar = tqdm(range(learner.iteration, args.iterations), desc="ES", unit="it", initial=learner.iteration)
-        for _ in bar:
-            t0, keep = time.perf_counter(), learner.iteration
-            row = learner.step(pool, noise, counts)
-            it = learner.iteration
-            if it % args.validate_every == 0 or it == args.iterations:
-                row["validation_return"] = learner.validate(pool, val_specs)
-            row.update(iteration=it, episodes=learner.episodes, wall_s=time.perf_counter() - t0)
-            append_log(log, row, keep)
-            save_checkpoint(out, learner.arrays(), learner.meta())
-            bar.set_postfix(fit=f"{row['mean_fitness']:.1f}", val=f"{learner.last_validation:.1f}")
-        pool.close()
-        plot_curve(log, out / "training_curve.png")
+        try:
+            train_loop(args, learner, pool, counts, out)
+        finally:
+            pool.close()
+        plot_curve(out / "log.csv", out / "training_curve.png")
     weights = export(args, learner.template, learner.best_theta, learner.meta())
     return {
         "env": args.env,
@@ -413,7 +424,7 @@ def train(env: Any, name: str = "SAS", iterations: int = 10, save_path: str | No
     """l2rpn-baselines entry point.
 
     Args:
-        env: a grid2op environment (only its name is used: every worker makes its own).
+        env: a grid2op environment (only its dataset name is used: every worker makes its own).
         name: the run's name; checkpoints go to ``runs/<name>`` unless ``out`` is given.
         iterations: ES iterations.
         save_path: model folder to export into (``--model-dir``); default ``submission/models/<env>``.
@@ -421,7 +432,7 @@ def train(env: Any, name: str = "SAS", iterations: int = 10, save_path: str | No
         kwargs: any other ``Args`` field (``pairs``, ``sigma``, ``workers``, …).
     """
     kwargs.setdefault("out", str(ROOT / "runs" / name))
-    args = Args(env=env.env_name, iterations=iterations, model_dir=save_path, init=load_path, **kwargs)
+    args = Args(env=Path(env.get_path_env()).name, iterations=iterations, model_dir=save_path, init=load_path, **kwargs)
     return run(args)
 
 

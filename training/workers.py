@@ -182,10 +182,11 @@ class LocalPool:
 class RayPool:
     """``n`` Ray actors; θ is ``ray.put`` once per call, the chunks fan out, and one ``ray.get`` collects them."""
 
-    def __init__(self, n: int, **worker_kwargs: Any) -> None:
+    def __init__(self, n: int, shutdown: bool = False, **worker_kwargs: Any) -> None:
+        """``n`` actors built with ``worker_kwargs``; ``shutdown``: ``close`` also stops Ray (we started it)."""
         import ray
 
-        self.ray = ray
+        self.ray, self.shutdown = ray, shutdown
         actor = ray.remote(num_cpus=1)(RolloutWorker)
         self.actors = [actor.remote(**worker_kwargs) for _ in range(n)]
         self.n = n
@@ -217,3 +218,5 @@ class RayPool:
     def close(self) -> None:
         for a in self.actors:
             self.ray.kill(a)
+        if self.shutdown:
+            self.ray.shutdown()
