@@ -1,0 +1,133 @@
+"""Rollout speed of the ES workers (training/workers.py): env steps per second, and the speed-up of more workers.
+
+Plays a few ES generations (mirrored pairs of the shipped agent with a fresh policy network, training seeds) with
+each worker count, on the same episode specs, and reports medians over generations:
+
+- ``in_rollout_steps_per_s_per_worker``: env steps per second *inside* one worker's episodes (agent + env);
+- ``throughput_steps_per_s``: all env steps of a generation over its wall time, as the learner sees it;
+- ``speedup``: throughput relative to the first worker count, measured in the same run.
+
+    python benchmarks/rollout_speed.py --env l2rpn_case14_sandbox --workers 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from submission.loader import read_config  # noqa: E402
+from training.es import SharedNoiseTable  # noqa: E402
+from training.scenarios import TRAIN_SEED_START, VALIDATION_SEED_START, make_env  # noqa: E402
+from training.train import draw_specs, observation_features  # noqa: E402
+from training.workers import RayPool, scenario_counts  # noqa: E402
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="l2rpn_case14_sandbox", help="grid2op environment (default: %(default)s)")
+    p.add_argument("--model-dir", default=None, help="model folder; default submission/models/<env>")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to compare (default: 1 2)")
+    p.add_argument("--generations", type=int, default=3, help="generations per worker count (default: 3)")
+    p.add_argument("--pairs", type=int, default=4, help="mirrored pairs per generation (default: 4)")
+    p.add_argument("--episode-steps", type=int, default=100, help="max steps per episode (default: 100)")
+    p.add_argument("--train-k", type=int, default=10, help="K of the agent during rollouts (default: 10)")
+    p.add_argument("--hidden", type=int, nargs=3, default=[64, 64, 64], help="hidden widths (default: 64 64 64)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    return p.parse_args(argv)
+
+
+def template(env, model_dir: Path, hidden: list[int]) -> dict[str, np.ndarray]:
+    """A fresh seeded policy network (as training starts), normalised on 100 do-nothing steps."""
+    import torch
+
+    from training.model import PolicyNet, normalisation_stats
+
+    config = read_config(model_dir)
+    n_actions = json.loads((model_dir / config["table"]).read_text())["n_actions"]
+    feats = observation_features(env, config["features"], 100, TRAIN_SEED_START)
+    torch.manual_seed(TRAIN_SEED_START)
+    return PolicyNet(feats.shape[1], n_actions, hidden, *normalisation_stats(feats)).to_params()
+
+
+def measure(pool: RayPool, theta: np.ndarray, generations: list, noise: SharedNoiseTable) -> dict[str, float]:
+    """Medians over generations of the in-rollout speed per worker and of the learner's throughput."""
+    per_worker, throughput = [], []
+    for indices, specs in generations:
+        pool.reset_speed()
+        start = time.perf_counter()
+        results = pool.evaluate(theta, indices, 0.02, specs)
+        wall = time.perf_counter() - start
+        throughput.append(sum(r[3] for r in results) / wall)
+        per_worker += [s["env_steps"] / s["rollout_s"] for s in pool.speed() if s["rollout_s"] > 0]
+    return {
+        "in_rollout_steps_per_s_per_worker": statistics.median(per_worker),
+        "throughput_steps_per_s": statistics.median(throughput),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    import ray
+    from tqdm import tqdm
+
+    args = parse_args(argv)
+    load_before = os.getloadavg()[0]  # other processes on the machine distort the multi-worker figures
+    model_dir = Path(args.model_dir or ROOT / "submission" / "models" / args.env)
+    env = make_env(args.env)
+    tpl = template(env, model_dir, args.hidden)
+    theta = np.concatenate([tpl[f"{p}{i}"].ravel() for i in range(4) for p in "Wb"]).astype(np.float32)
+    noise = SharedNoiseTable(max(10 * theta.size, 100_000), TRAIN_SEED_START)
+    rng = np.random.default_rng(TRAIN_SEED_START)
+    counts = scenario_counts(env)
+    generations = [
+        (
+            np.array([noise.sample_index(rng, theta.size) for _ in range(args.pairs)]),
+            draw_specs(rng, counts, args.pairs, args.episode_steps, TRAIN_SEED_START, VALIDATION_SEED_START),
+        )
+        for _ in range(args.generations)
+    ]
+    os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    ray.init(num_cpus=max(args.workers), include_dashboard=False, log_to_driver=False)
+    kwargs = dict(env_name=args.env, model_dir=str(model_dir), template=tpl, train_k=args.train_k)
+    kwargs.update(noise_size=noise.size, noise_seed=noise.seed)
+    rows = {}
+    for n in tqdm(args.workers, desc="worker counts"):
+        pool = RayPool(n, **kwargs)
+        pool.speed()  # wait until every actor has built its env
+        rows[n] = measure(pool, theta, generations, noise)
+        pool.close()
+    ray.shutdown()
+    base = rows[args.workers[0]]["throughput_steps_per_s"]
+    for row in rows.values():
+        row["speedup"] = row["throughput_steps_per_s"] / base
+    report(args, rows, load_before)
+
+
+def report(args: argparse.Namespace, rows: dict[int, dict[str, float]], load: float) -> None:
+    if args.json:
+        print(json.dumps({"env": args.env, "cpus": os.cpu_count(), "load_before": load, "results": rows}, indent=2))
+        return
+    print(
+        f"\n{args.env}: {args.generations} generations x {args.pairs} pairs x <= {args.episode_steps} steps, "
+        f"K={args.train_k}, {os.cpu_count()} CPUs (1-min load before: {load:.2f}); medians over generations"
+    )
+    print(f"{'workers':>7}  {'steps/s per worker (in rollouts)':>32}  {'throughput steps/s':>18}  {'speed-up':>8}")
+    for n, r in rows.items():
+        print(
+            f"{n:>7}  {r['in_rollout_steps_per_s_per_worker']:>32.1f}  {r['throughput_steps_per_s']:>18.1f}"
+            f"  {r['speedup']:>7.2f}x"
+        )
+
+
+if __name__ == "__main__":
+    main()
