@@ -106,7 +106,8 @@ def is_critical(obs: Any, dn_risk: float | None, critical_rho: float) -> bool:
 def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
     """One collector episode; returns one record per critical state."""
     args, episode, mix = job
-    env = mixes(make_env(args.env))[mix]
+    parent = make_env(args.env)  # kept alive: a multimix env closes its mixes when it is collected
+    env = mixes(parent)[mix]
     seed = check_training_seed(args.seed + episode)
     rng = np.random.default_rng(seed)
     asp = env.action_space
