@@ -32,6 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from submission.features import DEFAULT_ATTRIBUTES, extract
+from submission.loader import load_agent
 from submission.rules import reconnections
 from submission.search import simulated_risk
 from training.manifest import command_line, update_manifest
@@ -54,6 +55,8 @@ class BuildArgs:
     """a state is critical when max rho reaches this"""
     max_steps: int
     """stop an episode after this many steps (-1: play it to the end)"""
+    collector_model: str | None = None
+    """model folder of a SAS agent that plays between critical states (None: greedy brute-force collector)"""
 
 
 def action_key(action_dict: dict) -> str:
@@ -115,27 +118,33 @@ def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
     env.set_id(episode % len(env.chronics_handler.subpaths))
     env.seed(seed)
     obs = env.reset()
+    agent = load_agent(asp, Path(args.collector_model)) if args.collector_model else None
     records, done, step = [], False, 0
     do_nothing = asp({})
     while not done and (args.max_steps < 0 or step < args.max_steps):
         dn_risk = simulated_risk(obs, do_nothing)
-        action = do_nothing
+        action = agent.act(obs, 0.0, False) if agent else greedy_reconnection(obs, asp, args.critical_rho)
         if is_critical(obs, dn_risk, args.critical_rho):
-            record, action = brute_force(env, obs, dn_risk, per_sub, args, rng)
+            record, best, best_risk = brute_force(env, obs, dn_risk, per_sub, args, rng)
             record.update(episode=episode, mix=mix, seed=seed, step=step, scenario=env.chronics_handler.get_name())
             records.append(record)
-        else:
-            reco = [(simulated_risk(obs, a), a) for _, a in reconnections(obs, asp, 0)]
-            reco = [(r, a) for r, a in reco if r is not None and r < args.critical_rho]
-            if reco:
-                action = min(reco, key=lambda x: x[0])[1]
+            played_risk = simulated_risk(obs, action) if agent else None
+            if played_risk is None or best_risk < played_risk:
+                action = best
         obs, _, done, _ = env.step(action)
         step += 1
     return records
 
 
-def brute_force(env: Any, obs: Any, dn_risk: float | None, per_sub, args: BuildArgs, rng) -> tuple[dict, Any]:
-    """Simulate the candidate actions at one state; the record and the best action to play."""
+def greedy_reconnection(obs: Any, action_space: Any, critical_rho: float) -> Any:
+    """The greedy collector's move outside critical states: the best safe line reconnection, or do-nothing."""
+    reco = [(simulated_risk(obs, a), a) for _, a in reconnections(obs, action_space, 0)]
+    reco = [(r, a) for r, a in reco if r is not None and r < critical_rho]
+    return min(reco, key=lambda x: x[0])[1] if reco else action_space({})
+
+
+def brute_force(env: Any, obs: Any, dn_risk: float | None, per_sub, args: BuildArgs, rng) -> tuple[dict, Any, float]:
+    """Simulate the candidate actions at one state; the record, the best action and its risk."""
     results: dict[str, float] = {}
     best_risk, best_action = (math.inf if dn_risk is None else dn_risk), env.action_space({})
     for action in candidate_actions(env, obs, per_sub, args, rng):
@@ -151,7 +160,7 @@ def brute_force(env: Any, obs: Any, dn_risk: float | None, per_sub, args: BuildA
         "features": [round(float(x), 5) for x in extract(obs, DEFAULT_ATTRIBUTES)],
         "results": results,
     }
-    return record, best_action
+    return record, best_action, best_risk
 
 
 def rank_actions(records: list[dict], keep: int) -> list[tuple[str, int, float]]:
@@ -236,6 +245,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--keep", type=int, default=500, help="table size N (PARL: 500 track 1, 1000 track 2)")
     p.add_argument("--workers", type=int, default=1, help="parallel episode processes")
     p.add_argument("--out", type=Path, required=True, help="work folder: states.jsonl, actions.json, labels.npz")
+    p.add_argument("--collector-model", type=Path, help="model folder of a SAS agent to play between critical states")
+    p.add_argument("--merge", type=Path, action="append", default=[], help="also rank the states of this work folder")
     p.add_argument("--install", type=Path, help="model folder to install actions.json/config.json/MANIFEST.json")
     p.add_argument("--rho-threshold", type=float, default=0.95, help="config: act when max rho reaches this")
     p.add_argument("--revert-rho", type=float, default=0.8, help="config: revert topology below this max rho")
@@ -247,7 +258,14 @@ def main(argv: list[str] | None = None) -> int:
     ns = parse_args(argv)
     try:
         args = BuildArgs(
-            ns.env, ns.episodes, check_training_seed(ns.seed), ns.budget, ns.sub_cap, ns.critical_rho, ns.max_steps
+            ns.env,
+            ns.episodes,
+            check_training_seed(ns.seed),
+            ns.budget,
+            ns.sub_cap,
+            ns.critical_rho,
+            ns.max_steps,
+            str(ns.collector_model) if ns.collector_model else None,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -255,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     ns.out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     records = collect(args, ns.out, ns.workers)
+    for folder in ns.merge:
+        records += [json.loads(line) for line in (folder / "states.jsonl").read_text().splitlines()]
     ranked = rank_actions(records, ns.keep)
     if not ranked:
         print("error: no critical state produced an improving action; play more episodes", file=sys.stderr)
@@ -275,6 +295,7 @@ def main(argv: list[str] | None = None) -> int:
                 **asdict(args),
                 "keep": ns.keep,
                 "n_states": len(records),
+                "merged": [str(m) for m in ns.merge],
                 "grid2op": __import__("grid2op").__version__,
             },
             "wall_seconds_last_call": wall,
