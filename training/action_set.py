@@ -233,6 +233,20 @@ def install(model_dir: Path, out: Path, env: Any, env_name: str, entry: dict, th
     update_manifest(model_dir, "action_table", entry, ["actions.json", "config.json"])
 
 
+def read_build(out: Path) -> dict:
+    """The build record of a work folder: its command and the wall time of all its calls together."""
+    path = Path(out) / "build.json"
+    return json.loads(path.read_text()) if path.is_file() else {"folder": str(out), "command": "unknown"}
+
+
+def record_build(out: Path, wall: float) -> dict:
+    """Add this call's wall time to ``out/build.json`` (calls that resume a folder add up) and return it."""
+    previous = read_build(out).get("wall_seconds", 0.0)
+    build = {"folder": str(out), "command": command_line(), "wall_seconds": round(previous + wall, 1)}
+    (Path(out) / "build.json").write_text(json.dumps(build, indent=2) + "\n")
+    return build
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", required=True, help="environment name (bundled test env) or path")
@@ -287,10 +301,14 @@ def main(argv: list[str] | None = None) -> int:
     save_table(ns.out / "actions.json", [json.loads(k) for k in keys], env.action_space, meta)
     write_labels(ns.out / "labels.npz", records, keys)
     wall = round(time.time() - start, 1)
-    print(f"{len(records)} critical states, {len(keys)} actions kept, {wall} s (this call)")
+    build = record_build(ns.out, wall)
+    total = build["wall_seconds"]
+    print(f"{len(records)} critical states, {len(keys)} actions kept, {wall} s (this call), {total} s in all")
     if ns.install:
         entry = {
             "command": command_line(),
+            "wall_seconds": build["wall_seconds"],
+            "merged_rounds": [read_build(m) for m in ns.merge],
             "data": {
                 **asdict(args),
                 "keep": ns.keep,
