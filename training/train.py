@@ -35,7 +35,7 @@ from submission.features import extract  # noqa: E402
 from submission.loader import read_config  # noqa: E402
 from submission.policy import load_params  # noqa: E402
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
-from training.manifest import command_line, update_manifest  # noqa: E402
+from training.manifest import command_line, sha256, update_manifest  # noqa: E402
 from training.model import flat_to_params, normalisation_stats, params_to_flat  # noqa: E402
 from training.scenarios import VALIDATION_SEED_START, check_training_seed, make_env, mixes  # noqa: E402
 from training.workers import EpisodeSpec, LocalPool, RayPool, scenario_counts  # noqa: E402
@@ -198,6 +198,20 @@ def load_checkpoint(out: Path) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, json.loads((out / "checkpoint.json").read_text())
 
 
+def init_record(init: str | Path | None) -> dict | None:
+    """Where the initial θ came from: the weights file, its hash, and the pre-training report beside it."""
+    if not init:
+        return None
+    path = Path(init)
+    path = path / "weights.npz" if path.is_dir() else path
+    report = path.parent / "pretrain_report.json"
+    return {
+        "weights": str(path),
+        "sha256": sha256(path),
+        "pretrain": json.loads(report.read_text()).get("command") if report.is_file() else None,
+    }
+
+
 def export(args: Args, template: dict, best_theta: np.ndarray, meta: dict) -> Path:
     """Write the best validated θ as ``weights.npz`` and point ``config.json`` and ``MANIFEST.json`` at it."""
     model_dir = Path(args.model_dir)
@@ -222,6 +236,7 @@ def export(args: Args, template: dict, best_theta: np.ndarray, meta: dict) -> Pa
         "best_iteration": meta["best_iteration"],
         "last_validation_return": meta["last_validation"],
         "validation_episodes": args.validation_episodes,
+        "init": init_record(args.init),
     }
     update_manifest(model_dir, "training", {"command": command_line(), "data": data}, ["weights.npz", "config.json"])
     return model_dir / "weights.npz"
