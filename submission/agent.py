@@ -29,6 +29,7 @@ DEFAULTS = {
     "revert_rho": 0.8,
     "early_stop_risk": None,
     "maintenance_horizon": 12,
+    "emergency_full_table": False,  # still overloaded after the top-K: search the rest of the table too
 }
 
 
@@ -53,6 +54,7 @@ class SASAgent(BaseAgent):
         self.revert_rho = float(cfg["revert_rho"])
         self.early_stop_risk = None if cfg["early_stop_risk"] is None else float(cfg["early_stop_risk"])
         self.maintenance_horizon = int(cfg["maintenance_horizon"])
+        self.emergency_full_table = bool(cfg["emergency_full_table"])
         if self.k < 0:
             raise ValueError(f"config 'k' must be >= 0, got {self.k}")
         self.evaluate = Evaluator()
@@ -100,9 +102,14 @@ class SASAgent(BaseAgent):
             return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
 
         self.n_searches += 1
-        action_set = top_k(self.policy.scores(obs), self.k)
-        candidates = itertools.chain(reconnect, rules.table_candidates(obs, self.table, action_set, asp))
+        ranking = top_k(self.policy.scores(obs), len(self.table))
+        candidates = itertools.chain(reconnect, rules.table_candidates(obs, self.table, ranking[: self.k], asp))
         found = search(obs, candidates, self.evaluate, dn_risk, self.early_stop_risk)
+        if self.emergency_full_table and (found is None or found.risk >= 1.0) and self.k < len(ranking):
+            # the action set did not clear the overload: widen to the rest of the table (the paper's K = N)
+            baseline = found.risk if found else dn_risk
+            rest = rules.table_candidates(obs, self.table, ranking[self.k :], asp)
+            found = search(obs, rest, self.evaluate, baseline, self.early_stop_risk) or found
         return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
 
     def _fallback(self) -> tuple[Any, str]:

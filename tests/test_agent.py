@@ -148,3 +148,16 @@ def test_competition_grids_play_legal_steps(name):
         agent = make_agent(e, SUBMISSION)
         _, infos = play(agent, e, seed=0, steps=5)
         assert len(infos) == 5 and not any(i["is_illegal"] for i in infos)
+
+
+@pytest.mark.parametrize("widen", [False, True])
+def test_emergency_widens_to_the_whole_table_only_when_asked(monkeypatch, widen):
+    import submission.search as search_module
+
+    e = env(CASE14)
+    agent = eager_agent(e, k=1, emergency_full_table=widen)
+    obs = e.reset()
+    monkeypatch.setattr(search_module, "simulated_risk", lambda obs, action: 1.5)  # nothing clears the overload
+    agent.act(obs, 0.0)
+    n_changes = len(list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space)))
+    assert agent.n_simulate == (1 + n_changes if widen else 2)  # do-nothing + the candidates searched
