@@ -3,7 +3,8 @@
     python -m training.configure --model-dir submission/models/l2rpn_neurips_2020_track1 \\
         --set emergency_full_table=true --why "evaluate.py seeds 0-9: ..."
 
-Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``); only keys the agent knows are accepted.
+Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``, ``'"table-order"'``); only keys the agent reads
+are accepted.
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ from pathlib import Path
 from submission.agent import DEFAULTS
 from training.manifest import command_line, update_manifest
 
+KEYS = {*DEFAULTS, "policy"}  # what the agent reads at load time (the policy mode included)
+
 
 def parse_setting(text: str) -> tuple[str, object]:
     key, sep, value = text.partition("=")
-    if not sep or key not in DEFAULTS:
-        raise ValueError(f"--set takes KEY=VALUE with KEY one of {sorted(DEFAULTS)}; got {text!r}")
+    if not sep or key not in KEYS:
+        raise ValueError(f"--set takes KEY=VALUE with KEY one of {sorted(KEYS)}; got {text!r}")
     try:
         return key, json.loads(value)
     except json.JSONDecodeError as exc:
