@@ -16,6 +16,7 @@ from submission.features import extract
 from submission.loader import load_agent, read_config
 from submission.policy import load_params
 from training import train as tr
+from training.artifacts import LOG_FIELDS
 from training.model import PolicyNet, params_to_flat
 from training.workers import EpisodeSpec, RolloutWorker, chunks, loss_fraction
 
@@ -77,7 +78,7 @@ def test_two_iterations_in_process_write_checkpoint_log_and_plot(runs):
     json.dumps(meta["rng_state"])  # JSON-able generator state
     rows = log_rows(out)
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
-    assert list(rows[0]) == tr.LOG_FIELDS
+    assert list(rows[0]) == LOG_FIELDS
     for r in rows[1:]:
         assert 0 < float(r["mean_fitness"]) <= float(r["max_fitness"]) <= 30
         assert float(r["validation_return"]) > 0 and float(r["env_steps_per_s"]) > 0

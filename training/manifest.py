@@ -18,7 +18,10 @@ def git_commit() -> str:
     """HEAD's hash, with ``+dirty`` when tracked code has uncommitted changes (model folders, the outputs, aside)."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True)
-        dirty = subprocess.run(["git", "status", "--porcelain", "-uno", "--", ".", ":(exclude)submission/models"], cwd=ROOT, capture_output=True, text=True)
+        code_only = ["--", ".", ":(exclude)submission/models"]
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "-uno", *code_only], cwd=ROOT, capture_output=True, text=True
+        )
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import csv
 import dataclasses
 import inspect
 import json
@@ -34,13 +33,11 @@ if str(ROOT) not in sys.path:  # `python training/train.py` as well as `python -
 from submission.features import extract  # noqa: E402
 from submission.loader import read_config  # noqa: E402
 from submission.policy import load_params  # noqa: E402
+from training.artifacts import append_log, export, load_checkpoint, plot_curve, save_checkpoint  # noqa: E402
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
-from training.manifest import command_line, sha256, update_manifest  # noqa: E402
-from training.model import flat_to_params, normalisation_stats, params_to_flat  # noqa: E402
+from training.model import normalisation_stats, params_to_flat  # noqa: E402
 from training.scenarios import VALIDATION_SEED_START, check_training_seed, make_env, mixes  # noqa: E402
 from training.workers import EpisodeSpec, LocalPool, RayPool, scenario_counts  # noqa: E402
-
-LOG_FIELDS = ["iteration", "mean_fitness", "max_fitness", "validation_return", "episodes", "wall_s", "env_steps_per_s"]
 
 
 @dataclass
@@ -182,66 +179,6 @@ def initial_params(args: Args, env: Any, config: dict, n_actions: int) -> dict[s
     return PolicyNet(feats.shape[1], n_actions, args.hidden, mean, std).to_params()
 
 
-def save_checkpoint(out: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
-    """Write ``checkpoint.npz`` then ``checkpoint.json`` atomically; the json names the iteration."""
-    np.savez(out / "checkpoint.tmp.npz", **arrays)
-    os.replace(out / "checkpoint.tmp.npz", out / "checkpoint.npz")
-    (out / "checkpoint.tmp.json").write_text(json.dumps(meta, indent=1))
-    os.replace(out / "checkpoint.tmp.json", out / "checkpoint.json")
-
-
-def load_checkpoint(out: Path) -> tuple[dict[str, np.ndarray], dict]:
-    if not (out / "checkpoint.json").is_file():
-        raise FileNotFoundError(f"--resume/--export: no checkpoint in {out}; run without --resume first")
-    with np.load(out / "checkpoint.npz", allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files}
-    return arrays, json.loads((out / "checkpoint.json").read_text())
-
-
-def init_record(init: str | Path | None) -> dict | None:
-    """Where the initial θ came from: the weights file, its hash, and the pre-training report beside it."""
-    if not init:
-        return None
-    path = Path(init)
-    path = path / "weights.npz" if path.is_dir() else path
-    report = path.parent / "pretrain_report.json"
-    return {
-        "weights": str(path),
-        "sha256": sha256(path),
-        "pretrain": json.loads(report.read_text()).get("command") if report.is_file() else None,
-    }
-
-
-def export(args: Args, template: dict, best_theta: np.ndarray, meta: dict) -> Path:
-    """Write the best validated θ as ``weights.npz`` and point ``config.json`` and ``MANIFEST.json`` at it."""
-    model_dir = Path(args.model_dir)
-    params = flat_to_params(best_theta, template)
-    np.savez(model_dir / "weights.npz", **params)
-    config = read_config(model_dir)
-    hidden = [int(params[f"W{i}"].shape[1]) for i in range(3)]
-    config.update({"policy": "learned", "k": args.eval_k, "weights": "weights.npz", "hidden": hidden})
-    (model_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
-    data = {
-        "env": args.env,
-        "train_seeds": [args.seed, VALIDATION_SEED_START],
-        "validation_seeds": [VALIDATION_SEED_START, VALIDATION_SEED_START + args.validation_episodes],
-        "iterations": meta["iteration"],
-        "pairs": args.pairs,
-        "sigma": args.sigma,
-        "lr": args.lr,
-        "l2": args.l2,
-        "train_k": args.train_k,
-        "episode_steps": args.episode_steps,
-        "best_validation_return": meta["best_validation"],
-        "best_iteration": meta["best_iteration"],
-        "last_validation_return": meta["last_validation"],
-        "validation_episodes": args.validation_episodes,
-        "init": init_record(args.init),
-    }
-    update_manifest(model_dir, "training", {"command": command_line(), "data": data}, ["weights.npz", "config.json"])
-    return model_dir / "weights.npz"
-
-
 class Learner:
     """θ, the optimiser, the learner's generator and the best validated θ: everything a checkpoint holds."""
 
@@ -311,47 +248,6 @@ class Learner:
         both = np.concatenate([r_pos, r_neg])
         steps = sum(r[3] for r in results)
         return {"mean_fitness": float(both.mean()), "max_fitness": float(both.max()), "env_steps_per_s": steps / wall}
-
-
-# -- logging ---------------------------------------------------------------------------------------------------------
-def append_log(path: Path, row: dict, keep_until: int | None = None) -> None:
-    """Append ``row`` to the CSV; with ``keep_until`` first drop rows past that iteration (a resumed run)."""
-    rows = []
-    if path.is_file():
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    if keep_until is not None:
-        rows = [r for r in rows if int(r["iteration"]) <= keep_until]
-    rows.append({k: row.get(k, "") for k in LOG_FIELDS})
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, LOG_FIELDS)
-        writer.writeheader()
-        writer.writerows(rows)
-
-
-def plot_curve(log: Path, png: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with log.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-
-    def series(key: str) -> tuple[list[int], list[float]]:
-        pts = [(int(r["iteration"]), float(r[key])) for r in rows if r[key] not in ("", "nan")]
-        return [p[0] for p in pts], [p[1] for p in pts]
-
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for key, style in (("mean_fitness", "-"), ("max_fitness", ":"), ("validation_return", "o-")):
-        ax.plot(*series(key), style, label=key.replace("_", " "))
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("episode return  Σ (1 − losses/load)")
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
 
 
 # -- the run ---------------------------------------------------------------------------------------------------------
