@@ -30,7 +30,8 @@ def score_env() -> str:
 def test_image_builds_and_scores_without_torch() -> None:
     if not CHECK.is_file():
         # CI has shared/ beside the clone: there a missing tool is a broken setup, not a reason to skip
-        (pytest.fail if os.environ.get("CI") else pytest.skip)(f"{CHECK} not found: the container check tool is missing")
+        missing = f"{CHECK} not found: the container check tool is missing"
+        (pytest.fail if os.environ.get("CI") else pytest.skip)(missing)
     if os.geteuid() != 0:
         pytest.skip("container-check.sh needs root (podman build, chroot, mounts)")
     if shutil.which("podman") is None and shutil.which("apt-get") is None:
