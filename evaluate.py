@@ -34,12 +34,13 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from training import scenarios  # env making and the project's one seed policy (no torch involved)
+from training.scenarios import RESERVED, TRAIN_SEED_START
+
 REPO = Path(__file__).resolve().parent
 DEFAULT_SUBMISSION = REPO / "submission"
 DEFAULT_ENV = "l2rpn_neurips_2020_track1"
 DEFAULT_SEEDS = list(range(10))
-RESERVED_SEEDS = range(100, 10_000)  # kept for the final, held-out evaluation
-TRAINING_SEEDS_FROM = 10_000
 _loaded = itertools.count()
 
 
@@ -71,15 +72,15 @@ def parse_seeds(tokens: list[str]) -> list[int]:
 def check_seeds(seeds: list[int]) -> None:
     if any(s < 0 for s in seeds):
         raise UserError("seeds must be >= 0")
-    reserved = [s for s in seeds if s in RESERVED_SEEDS]
+    reserved = [s for s in seeds if s in RESERVED]
     if reserved:
         raise UserError(
-            f"seeds {RESERVED_SEEDS.start}-{RESERVED_SEEDS.stop - 1} are reserved for the final evaluation "
+            f"seeds {RESERVED.start}-{RESERVED.stop - 1} are reserved for the final evaluation "
             f"(got {reserved[:5]}{'...' if len(reserved) > 5 else ''}); use 0-99 for local evaluation"
         )
-    if any(s >= TRAINING_SEEDS_FROM for s in seeds):
+    if any(s >= TRAIN_SEED_START for s in seeds):
         print(
-            f"warning: seeds >= {TRAINING_SEEDS_FROM} are training/validation seeds; scores on them are optimistic",
+            f"warning: seeds >= {TRAIN_SEED_START} are training/validation seeds; scores on them are optimistic",
             file=sys.stderr,
         )
 
@@ -89,10 +90,7 @@ def check_seeds(seeds: list[int]) -> None:
 # ---------------------------------------------------------------------------------------------------------------
 def make_env(dataset: str | Path, test: bool = False) -> Any:
     """``grid2op.make`` with the LightSim backend (always: the submission is tuned and timed on it)."""
-    import grid2op
-    from lightsim2grid import LightSimBackend
-
-    return grid2op.make(str(dataset), test=test, backend=LightSimBackend())
+    return scenarios.make_env(str(dataset), test=test)
 
 
 def env_sources(name: str, mix: str | None) -> list[tuple[str | None, Path]]:
@@ -416,8 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SEED",
         help="env and agent seeds, one episode each: integers and inclusive ranges ('0 1 2', '0-9').\n"
-        f"Default: 0-9. {RESERVED_SEEDS.start}-{RESERVED_SEEDS.stop - 1} are reserved and refused; "
-        f">= {TRAINING_SEEDS_FROM} are training/validation seeds (warned).",
+        f"Default: 0-9. {RESERVED.start}-{RESERVED.stop - 1} are reserved and refused; "
+        f">= {TRAIN_SEED_START} are training/validation seeds (warned).",
     )
     add(
         "--max-step",

@@ -1,6 +1,6 @@
 """Making environments for training, table building and validation; the project's seed policy.
 
-Seeds: >= 10000 for training and validation (validation uses its own range, see ``VALIDATION_SEEDS``);
+Seeds: >= 10000 for training and validation (validation starts at ``VALIDATION_SEED_START``);
 0-99 for evaluation in tests, benchmarks and the README; 100-9999 are reserved for evaluation outside the
 project and are refused here.
 """
@@ -12,7 +12,7 @@ from typing import Any
 
 TRAIN_SEED_START = 10000
 VALIDATION_SEED_START = 50000
-RESERVED = range(100, 10000)
+RESERVED = range(100, 10000)  # evaluation outside the project: refused everywhere here
 
 BUNDLED = ("l2rpn_case14_sandbox", "l2rpn_neurips_2020_track1", "l2rpn_neurips_2020_track2")
 
