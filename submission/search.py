@@ -30,6 +30,11 @@ def risk(sim_obs: Any) -> float:
     return float(rho.max())
 
 
+def rejected(info: dict) -> bool:
+    """The simulation refused or failed the action: illegal, ambiguous, or an exception inside grid2op."""
+    return bool(info.get("is_illegal") or info.get("is_ambiguous") or info.get("exception"))
+
+
 def simulated_risk(obs: Any, action: Any) -> float | None:
     """Risk after ``action`` by ``obs.simulate``, or None when the candidate must be dropped."""
     try:
@@ -37,7 +42,7 @@ def simulated_risk(obs: Any, action: Any) -> float | None:
     except Exception as exc:  # a raising backend is a dropped candidate, never a crash
         logger.debug("simulate raised %r", exc)
         return None
-    if done or info.get("is_illegal") or info.get("is_ambiguous") or info.get("exception"):
+    if done or rejected(info):
         return None
     value = risk(sim_obs)
     return value if math.isfinite(value) else None
@@ -79,7 +84,7 @@ class Evaluator:
             sim_obs, _, done, info = obs.simulate(combined)
         except Exception:
             return plain
-        if info.get("is_illegal") or info.get("is_ambiguous") or info.get("exception"):
+        if rejected(info):
             return plain
         stressed = STRESS_FAILURE_RISK if done else risk(sim_obs)
         return max(plain, stressed if math.isfinite(stressed) else STRESS_FAILURE_RISK)

@@ -34,7 +34,7 @@ from tqdm import tqdm
 from submission.features import DEFAULT_ATTRIBUTES, extract
 from submission.loader import load_agent
 from submission.rules import reconnections
-from submission.search import simulated_risk
+from submission.search import Evaluator, search, simulated_risk
 from training.manifest import command_line, update_manifest
 from training.scenarios import check_training_seed, make_env, mixes
 
@@ -138,9 +138,8 @@ def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
 
 def greedy_reconnection(obs: Any, action_space: Any, critical_rho: float) -> Any:
     """The greedy collector's move outside critical states: the best safe line reconnection, or do-nothing."""
-    reco = [(simulated_risk(obs, a), a) for _, a in reconnections(obs, action_space, 0)]
-    reco = [(r, a) for r, a in reco if r is not None and r < critical_rho]
-    return min(reco, key=lambda x: x[0])[1] if reco else action_space({})
+    found = search(obs, reconnections(obs, action_space, 0), Evaluator(), baseline_risk=critical_rho)
+    return found.action if found else action_space({})
 
 
 def brute_force(env: Any, obs: Any, dn_risk: float | None, per_sub, args: BuildArgs, rng) -> tuple[dict, Any, float]:
