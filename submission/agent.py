@@ -19,7 +19,7 @@ from grid2op.Agent import BaseAgent
 from . import rules
 from .actions import ActionTable
 from .policy import MLPPolicy, TableOrderPolicy, top_k
-from .search import Evaluator, search
+from .search import Evaluator, RiskModel, SearchResult, search
 
 logger = logging.getLogger(__name__)
 
@@ -30,6 +30,11 @@ DEFAULTS = {
     "early_stop_risk": None,
     "maintenance_horizon": 12,
     "emergency_full_table": False,  # still overloaded after the top-K: search the rest of the table too
+    "overflow_weight": 0.0,  # > 0: an overloaded line weighs more as its overflow counter nears the limit
+    "overflow_allowed": 2,  # the environment's NB_TIMESTEP_OVERFLOW_ALLOWED (grid2op's default is 2)
+    "attack_lines": [],  # names of the lines an opponent may attack
+    "fragility_penalty": 0.1,  # risk added per attack line whose loss alone would split the grid
+    "redispatch": False,  # the best topology leaves risk >= rho_threshold: try shifting generation on top of it
 }
 
 
@@ -55,9 +60,17 @@ class SASAgent(BaseAgent):
         self.early_stop_risk = None if cfg["early_stop_risk"] is None else float(cfg["early_stop_risk"])
         self.maintenance_horizon = int(cfg["maintenance_horizon"])
         self.emergency_full_table = bool(cfg["emergency_full_table"])
+        self.redispatch = bool(cfg["redispatch"])
         if self.k < 0:
             raise ValueError(f"config 'k' must be >= 0, got {self.k}")
-        self.evaluate = Evaluator()
+        lines = [str(n) for n in cfg["attack_lines"]]
+        self.islanding = rules.Islanding(action_space, lines) if lines else None
+        score = RiskModel(
+            float(cfg["overflow_weight"]), int(cfg["overflow_allowed"]), self.islanding, float(cfg["fragility_penalty"])
+        )
+        if score.overflow_allowed < 1:
+            raise ValueError(f"config 'overflow_allowed' must be >= 1, got {score.overflow_allowed}")
+        self.evaluate = Evaluator(score=score)
         self.do_nothing = action_space({})
         self.rng = np.random.default_rng(0)
         self.reset(None)
@@ -97,8 +110,13 @@ class SASAgent(BaseAgent):
 
         if not rules.needs_action(obs, dn_risk, self.rho_threshold):
             found = search(obs, reconnect, self.evaluate, baseline_risk=self.rho_threshold)
-            if found is None and float(obs.rho.max()) < self.revert_rho:
-                found = search(obs, rules.reverts(obs, asp), self.evaluate, baseline_risk=self.revert_rho)
+            fragile = found is None and self.islanding is not None and self.islanding.count(obs) > 0
+            if found is None and (fragile or float(obs.rho.max()) < self.revert_rho):
+                # back towards the reference topology when loadings are low, or when an attack could split the grid
+                baseline = dn_risk if fragile else self.revert_rho
+                found = search(obs, rules.reverts(obs, asp), self.evaluate, baseline_risk=baseline)
+            if found is None and self.redispatch and float(obs.rho.max()) < self.revert_rho:
+                found = search(obs, rules.redispatch_unwind(obs, asp), self.evaluate, baseline_risk=self.revert_rho)
             return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
 
         self.n_searches += 1
@@ -110,7 +128,35 @@ class SASAgent(BaseAgent):
             baseline = found.risk if found else dn_risk
             rest = rules.table_candidates(obs, self.table, ranking[self.k :], asp)
             found = search(obs, rest, self.evaluate, baseline, self.early_stop_risk) or found
+        if self.redispatch and (found is None or found.risk >= self.rho_threshold):
+            found = self._shift_generation(obs, found or SearchResult(self.do_nothing, "do-nothing", dn_risk, 0))
         return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
+
+    def _shift_generation(self, obs: Any, base: SearchResult) -> SearchResult:
+        """Redispatch on top of ``base``: every single shift between two generators, then the best disjoint ones
+        combined (one action may redispatch any number of generators)."""
+        scored = []
+        for (label, action), pair in rules.redispatch_shifts(obs, self.action_space, base):
+            value = self.evaluate(obs, action)
+            if value is not None and value < base.risk:
+                scored.append((value, label, action, pair))
+        if not scored:
+            return base
+        scored.sort(key=lambda item: item[0])
+        best = SearchResult(scored[0][2], scored[0][1], scored[0][0], len(scored))
+        used, combined, labels = set(scored[0][3]), scored[0][2], [scored[0][1]]
+        for value, label, action, pair in scored[1:]:
+            if used & set(pair):
+                continue
+            used |= set(pair)
+            combined = combined + action
+            labels.append(label.rsplit("+", 1)[1])
+            value = self.evaluate(obs, combined)
+            if value is not None and value < best.risk:
+                best = SearchResult(combined, "+".join(labels), value, len(scored))
+            if len(labels) == 3:
+                break
+        return best
 
     def _fallback(self) -> tuple[Any, str]:
         ev = self.evaluate

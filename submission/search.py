@@ -3,6 +3,10 @@
 Risk is the highest line loading (max rho) that ``obs.simulate`` predicts for the next step. A candidate is
 dropped when the simulation raises, reports an illegal or ambiguous action or an exception, ends the game, or
 yields a non-finite risk. The search returns the best candidate only when it beats doing nothing.
+
+Two optional refinements of the risk (both off unless the model's config.json sets them, see ``RiskModel``):
+overloaded lines weigh more the closer their overflow counter is to the disconnection limit, and a topology
+in which the loss of one attackable line would split the grid pays a penalty.
 """
 
 from __future__ import annotations
@@ -30,13 +34,45 @@ def risk(sim_obs: Any) -> float:
     return float(rho.max())
 
 
+@dataclass
+class RiskModel:
+    """The risk of a simulated observation: max rho, optionally refined.
+
+    Args:
+        overflow_weight: an overloaded line (rho > 1) counts as ``rho * (1 + overflow_weight * t / allowed)``
+            where ``t`` is its overflow counter after the step (capped at ``allowed``). At the same loading, a
+            line about to be disconnected by its protection is riskier than one that just went over.
+        overflow_allowed: the environment's ``NB_TIMESTEP_OVERFLOW_ALLOWED``.
+        islanding: counts the attackable lines whose loss alone would split the grid (``rules.Islanding``).
+        fragility_penalty: added to the risk per such line.
+    """
+
+    overflow_weight: float = 0.0
+    overflow_allowed: int = 2
+    islanding: Any = None
+    fragility_penalty: float = 0.0
+
+    def __call__(self, sim_obs: Any) -> float:
+        value = risk(sim_obs)
+        if not math.isfinite(value):
+            return value
+        if self.overflow_weight and value > 1.0:
+            rho = np.asarray(sim_obs.rho, dtype=np.float64)
+            over = rho > 1.0
+            timers = np.minimum(np.asarray(sim_obs.timestep_overflow)[over], self.overflow_allowed)
+            value = float(np.max(rho[over] * (1.0 + self.overflow_weight * timers / self.overflow_allowed)))
+        if self.islanding is not None and self.fragility_penalty:
+            value += self.fragility_penalty * self.islanding.count(sim_obs)
+        return value
+
+
 def rejected(info: dict) -> bool:
     """The simulation refused or failed the action: illegal, ambiguous, or an exception inside grid2op."""
     return bool(info.get("is_illegal") or info.get("is_ambiguous") or info.get("exception"))
 
 
-def simulated_risk(obs: Any, action: Any) -> float | None:
-    """Risk after ``action`` by ``obs.simulate``, or None when the candidate must be dropped."""
+def simulated_risk(obs: Any, action: Any, score: Any = risk) -> float | None:
+    """Risk after ``action`` by ``obs.simulate`` (scored by ``score``), or None when the candidate is dropped."""
     try:
         sim_obs, _, done, info = obs.simulate(action)
     except Exception as exc:  # a raising backend is a dropped candidate, never a crash
@@ -44,7 +80,7 @@ def simulated_risk(obs: Any, action: Any) -> float | None:
         return None
     if done or rejected(info):
         return None
-    value = risk(sim_obs)
+    value = score(sim_obs)
     return value if math.isfinite(value) else None
 
 
@@ -55,10 +91,12 @@ class Evaluator:
     With ``stress`` set, a candidate is also simulated combined with ``stress`` (the disconnection of the lines
     about to go into maintenance); its risk is the worse of the two, so a topology that only holds while those
     lines are in service loses. When the combination is not a legal single action (e.g. the candidate itself
-    changes a line status), only the plain simulation counts.
+    changes a line status), only the plain simulation counts. ``score`` turns a simulated observation into a
+    risk (plain max rho, or a :class:`RiskModel`).
     """
 
     stress: Any = None
+    score: Any = risk
     n_simulate: int = 0
     best_risk: float = math.inf
     best_action: Any = None
@@ -75,7 +113,7 @@ class Evaluator:
 
     def _evaluate(self, obs: Any, action: Any) -> float | None:
         self.n_simulate += 1
-        plain = simulated_risk(obs, action)
+        plain = simulated_risk(obs, action, self.score)
         if plain is None or self.stress is None:
             return plain
         self.n_simulate += 1
@@ -86,7 +124,7 @@ class Evaluator:
             return plain
         if rejected(info):
             return plain
-        stressed = STRESS_FAILURE_RISK if done else risk(sim_obs)
+        stressed = STRESS_FAILURE_RISK if done else self.score(sim_obs)
         return max(plain, stressed if math.isfinite(stressed) else STRESS_FAILURE_RISK)
 
 

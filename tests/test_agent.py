@@ -1,12 +1,14 @@
 """The SAS agent on real bundled grids: legal actions, fallbacks, determinism, the safety rules."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from helpers import MODELS, SUBMISSION, env
 
 from submission import make_agent
 from submission.loader import load_agent
-from submission.rules import reverts, table_candidates
+from submission.rules import Islanding, redispatch_shifts, redispatch_unwind, reverts, table_candidates
 
 CASE14 = "l2rpn_case14_sandbox"
 
@@ -157,7 +159,77 @@ def test_emergency_widens_to_the_whole_table_only_when_asked(monkeypatch, widen)
     e = env(CASE14)
     agent = eager_agent(e, k=1, emergency_full_table=widen)
     obs = e.reset()
-    monkeypatch.setattr(search_module, "simulated_risk", lambda obs, action: 1.5)  # nothing clears the overload
+    # nothing clears the overload
+    monkeypatch.setattr(search_module, "simulated_risk", lambda obs, action, score=None: 1.5)
     agent.act(obs, 0.0)
     n_changes = len(list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space)))
     assert agent.n_simulate == (1 + n_changes if widen else 2)  # do-nothing + the candidates searched
+
+
+def test_islanding_matches_simulated_game_over():
+    """A line counts as fragile exactly when simulating its loss alone ends the game."""
+    e = env(CASE14)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    for line, name in enumerate(e.name_line):
+        _, _, done, _ = obs.simulate(e.action_space({"set_line_status": [(line, -1)]}))
+        assert Islanding(e.action_space, [str(name)]).count(obs) == int(done), name
+    assert Islanding(e.action_space, [str(n) for n in e.name_line]).count(obs) >= 1  # case14 has radial lines
+
+
+def test_islanding_sees_a_split_substation():
+    e = env(CASE14)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    meshed = [str(n) for n in e.name_line if Islanding(e.action_space, [str(n)]).count(obs) == 0]
+    # put one line end alone with a load on bus 2 of its substation: that line becomes a bridge
+    load = 0
+    sub = int(e.load_to_subid[load])
+    line = int(np.flatnonzero(e.line_or_to_subid == sub)[0])
+    obs.topo_vect[e.load_pos_topo_vect[load]] = 2
+    obs.topo_vect[e.line_or_pos_topo_vect[line]] = 2
+    assert str(e.name_line[line]) in meshed
+    assert Islanding(e.action_space, [str(e.name_line[line])]).count(obs) == 1
+
+
+def test_attack_lines_must_exist():
+    e = env(CASE14)
+    with pytest.raises(ValueError, match="attack_lines.*no_such_line"):
+        load_agent(e.action_space, MODELS / CASE14, {"attack_lines": ["no_such_line"]})
+
+
+def test_redispatch_shifts_move_generation_between_two_generators():
+    e = env(CASE14)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    base = SimpleNamespace(action=e.action_space({}), label="do-nothing")
+    shifts = list(redispatch_shifts(obs, e.action_space, base))
+    n = int(e.gen_redispatchable.sum())
+    assert 0 < len(shifts) <= n * (n - 1)
+    for (label, action), (up, down) in shifts:
+        amounts = np.asarray(action.redispatch)
+        assert amounts[up] > 0 and amounts[down] == pytest.approx(-amounts[up]) and np.count_nonzero(amounts) == 2
+        assert amounts[up] <= e.gen_max_ramp_up[up] + 1e-6 and -amounts[down] <= e.gen_max_ramp_down[down] + 1e-6
+        assert label.startswith("do-nothing+shift:")
+
+
+def test_redispatch_unwind_goes_back_towards_zero():
+    e = env(CASE14)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    assert redispatch_unwind(obs, e.action_space) == []
+    gen = int(np.flatnonzero(e.gen_redispatchable)[0])
+    obs.target_dispatch[gen] = 3 * e.gen_max_ramp_down[gen]
+    ((label, action),) = redispatch_unwind(obs, e.action_space)
+    assert label == "unwind-redispatch"
+    assert np.asarray(action.redispatch)[gen] == pytest.approx(-e.gen_max_ramp_down[gen])
+
+
+def test_redispatch_plays_legal_shifts():
+    e = env(CASE14)
+    agent = eager_agent(e, redispatch=True)
+    labels = []
+    obs = e.reset(seed=1, options={"time serie id": 0})
+    agent.reset(obs)
+    for _ in range(15):
+        action = agent.act(obs, 0.0, False)
+        labels.append(agent.last_label)
+        obs, _, done, info = e.step(action)
+        assert not (info["is_illegal"] or info["is_ambiguous"] or done)
+    assert any("+shift:" in label for label in labels)

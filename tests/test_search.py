@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from submission.search import STRESS_FAILURE_RISK, Evaluator, risk, search, simulated_risk
+from submission.search import STRESS_FAILURE_RISK, Evaluator, RiskModel, risk, search, simulated_risk
 
 
 def sim_obs(rho):
@@ -130,3 +130,24 @@ def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
 def test_stress_combination_that_is_illegal_falls_back_to_plain_risk():
     obs = StressObs({"reco": ([0.7], False, ok_info()), "reco+stress": ([0.1], False, ok_info(is_illegal=True))})
     assert Evaluator(stress="stress")(obs, Act("reco")) == pytest.approx(0.7)
+
+
+def timed_obs(rho, timers):
+    return SimpleNamespace(rho=np.asarray(rho, dtype=np.float32), timestep_overflow=np.asarray(timers))
+
+
+def test_risk_model_defaults_to_max_rho():
+    assert RiskModel()(timed_obs([1.05, 1.02], [0, 3])) == pytest.approx(1.05)
+
+
+def test_overflow_weight_makes_a_line_near_its_limit_riskier():
+    model = RiskModel(overflow_weight=0.5, overflow_allowed=3)
+    assert model(timed_obs([1.05, 1.02], [0, 3])) == pytest.approx(1.02 * 1.5)
+    assert model(timed_obs([1.05, 1.02], [1, 9])) == pytest.approx(1.02 * 1.5)  # the counter is capped
+    assert model(timed_obs([0.97, 0.5], [0, 0])) == pytest.approx(0.97)  # nothing overloaded: plain max rho
+    assert model(timed_obs([np.nan, 0.5], [0, 0])) == math.inf
+
+
+def test_fragility_penalty_is_added_per_fragile_line():
+    model = RiskModel(islanding=SimpleNamespace(count=lambda obs: 2), fragility_penalty=0.1)
+    assert model(timed_obs([0.8], [0])) == pytest.approx(1.0)
