@@ -1,8 +1,9 @@
 """SASAgent: the grid2op agent of SAS (paper section 4.1, Algorithm "search with the action set").
 
 ``act()`` reads as the algorithm: is the grid safe? → safety rules (reconnect, revert) → the policy's top-K of
-the action table → simulate-and-pick search → do-nothing fallback. It never raises during an episode: anything
-unexpected is logged and the best safe candidate found so far (or do-nothing) is returned.
+the action table → simulate-and-pick search → optionally, generation shifts on top of the best topology when it
+leaves the grid above the threshold (config ``"redispatch"``) → do-nothing fallback. It never raises during an
+episode: anything unexpected is logged and the best safe candidate found so far (or do-nothing) is returned.
 """
 
 from __future__ import annotations
