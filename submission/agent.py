@@ -20,7 +20,7 @@ from grid2op.Agent import BaseAgent
 from . import rules
 from .actions import ActionTable
 from .policy import MLPPolicy, TableOrderPolicy, top_k
-from .search import Evaluator, RiskModel, SearchResult, search
+from .search import Evaluator, RiskModel, SearchResult, search, simulated_risk
 
 logger = logging.getLogger(__name__)
 
@@ -36,6 +36,7 @@ DEFAULTS = {
     "attack_lines": [],  # names of the lines an opponent may attack
     "fragility_penalty": 0.1,  # risk added per attack line whose loss alone would split the grid
     "redispatch": False,  # the best topology leaves risk >= rho_threshold: try shifting generation on top of it
+    "n1_limit": None,  # a number: shift generation ahead of time while losing one attack line would exceed it
 }
 
 
@@ -65,7 +66,12 @@ class SASAgent(BaseAgent):
         if self.k < 0:
             raise ValueError(f"config 'k' must be >= 0, got {self.k}")
         lines = [str(n) for n in cfg["attack_lines"]]
-        self.islanding = rules.Islanding(action_space, lines) if lines else None
+        islanding = rules.Islanding(action_space, lines) if lines else None  # also checks the names
+        self.islanding = islanding if float(cfg["fragility_penalty"]) else None
+        self.n1_limit = None if cfg["n1_limit"] is None else float(cfg["n1_limit"])
+        self.attack_ids = [list(action_space.name_line).index(n) for n in lines]
+        if self.n1_limit is not None and not self.attack_ids:
+            raise ValueError("config 'n1_limit' needs 'attack_lines' (the lines whose loss to anticipate)")
         score = RiskModel(
             float(cfg["overflow_weight"]), int(cfg["overflow_allowed"]), self.islanding, float(cfg["fragility_penalty"])
         )
@@ -116,8 +122,14 @@ class SASAgent(BaseAgent):
                 # back towards the reference topology when loadings are low, or when an attack could split the grid
                 baseline = dn_risk if fragile else self.revert_rho
                 found = search(obs, rules.reverts(obs, asp), self.evaluate, baseline_risk=baseline)
-            if found is None and self.redispatch and float(obs.rho.max()) < self.revert_rho:
-                found = search(obs, rules.redispatch_unwind(obs, asp), self.evaluate, baseline_risk=self.revert_rho)
+            worst = self._worst_contingency(obs) if found is None and self.n1_limit is not None else None
+            if worst is not None and worst[0] > self.n1_limit:
+                found = self._preventive_shift(obs, worst)
+            elif found is None and self.redispatch and float(obs.rho.max()) < self.revert_rho:
+                unwind = rules.redispatch_unwind(obs, asp)
+                if worst is not None:  # unwinding must not bring back what the preventive shifts removed
+                    unwind = [(lb, a) for lb, a in unwind if self._contingency_risk(obs, a, worst[1]) < self.n1_limit]
+                found = search(obs, unwind, self.evaluate, baseline_risk=self.revert_rho)
             return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
 
         self.n_searches += 1
@@ -132,6 +144,66 @@ class SASAgent(BaseAgent):
         if self.redispatch and (found is None or found.risk >= self.rho_threshold):
             found = self._shift_generation(obs, found or SearchResult(self.do_nothing, "do-nothing", dn_risk, 0))
         return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
+
+    # -- anticipating the loss of an attack line (N-1 on the attackable lines) ---------------------------------
+    def _contingency_risk(self, obs: Any, action: Any, line: int) -> float:
+        """Risk after ``action`` with ``line`` lost too; infinite when that ends the game or is not simulable."""
+        self.evaluate.n_simulate += 1
+        value = simulated_risk(obs, action + self.cut(line))
+        return math.inf if value is None else value
+
+    def cut(self, line: int) -> Any:
+        return self.action_space({"set_line_status": [(line, -1)]})
+
+    def _worst_contingency(self, obs: Any) -> tuple[float, int] | None:
+        """(risk, line) of the worst connected attack line whose loss the grid survives, or None."""
+        status = np.asarray(obs.line_status)
+        found = []
+        for line in self.attack_ids:
+            if status[line]:
+                value = self._contingency_risk(obs, self.do_nothing, line)
+                if math.isfinite(value):  # a loss that splits the grid is not something redispatch fixes
+                    found.append((value, line))
+        return max(found) if found else None
+
+    def _preventive_shift(self, obs: Any, worst: tuple[float, int]) -> SearchResult | None:
+        """One generation shift that lowers the worst contingency's risk, chosen by per-generator sensitivities.
+
+        Each redispatchable generator with room is moved by its ramp (the grid2op compensation spreads the
+        difference over the others) and the change in the contingency's risk per MW is its sensitivity; the
+        pair (up = most relieving, down = least relieving) is then simulated with and without the contingency,
+        and played only if it lowers the contingency's risk and keeps the grid itself below the threshold.
+        """
+        asp = self.action_space
+        risk_now, line = worst
+        p = np.asarray(obs.gen_p, dtype=np.float64)
+        up = np.minimum(np.asarray(asp.gen_max_ramp_up), np.asarray(asp.gen_pmax) - p)
+        down = np.minimum(np.asarray(asp.gen_max_ramp_down), p - np.asarray(asp.gen_pmin))
+        sensitivity = {}
+        for g in np.flatnonzero(np.asarray(asp.gen_redispatchable)):
+            amount = float(up[g]) if up[g] >= 0.5 else -float(down[g]) if down[g] >= 0.5 else 0.0
+            if amount:
+                value = self._contingency_risk(obs, asp({"redispatch": [(int(g), amount)]}), int(line))
+                if math.isfinite(value):
+                    sensitivity[int(g)] = (value - risk_now) / amount
+        ups = [g for g in sensitivity if up[g] >= 0.5]
+        downs = [g for g in sensitivity if down[g] >= 0.5]
+        if not ups or not downs:
+            return None
+        g_up = min(ups, key=sensitivity.get)
+        g_down = max((g for g in downs if g != g_up), key=sensitivity.get, default=None)
+        if g_down is None or sensitivity[g_up] >= sensitivity[g_down]:
+            return None
+        amount = float(min(up[g_up], down[g_down]))
+        shift = asp({"redispatch": [(g_up, amount), (g_down, -amount)]})
+        if self._contingency_risk(obs, shift, int(line)) >= risk_now - 1e-3:
+            return None
+        value = self.evaluate(obs, shift)
+        if value is None or value >= self.rho_threshold:
+            return None
+        return SearchResult(
+            shift, f"prevent:{asp.name_line[line]}:{asp.name_gen[g_down]}>{asp.name_gen[g_up]}", value, 1
+        )
 
     def _shift_generation(self, obs: Any, base: SearchResult) -> SearchResult:
         """Redispatch on top of ``base``: every single shift between two generators, then the best disjoint ones

@@ -233,3 +233,30 @@ def test_redispatch_plays_legal_shifts():
         obs, _, done, info = e.step(action)
         assert not (info["is_illegal"] or info["is_ambiguous"] or done)
     assert any("+shift:" in label for label in labels)
+
+
+def test_n1_limit_needs_attack_lines():
+    e = env(CASE14)
+    with pytest.raises(ValueError, match="n1_limit"):
+        load_agent(e.action_space, MODELS / CASE14, {"n1_limit": 1.0})
+
+
+def test_preventive_shift_lowers_the_worst_contingency():
+    e = env(CASE14)
+    lines = [str(n) for n in e.name_line[:6]]
+    agent = load_agent(
+        e.action_space, MODELS / CASE14, {"attack_lines": lines, "fragility_penalty": 0, "n1_limit": 0.0}
+    )
+    obs = e.reset(seed=1, options={"time serie id": 0})
+    agent.reset(obs)
+    prevented = 0
+    for _ in range(8):
+        worst = agent._worst_contingency(obs)
+        action = agent.act(obs, 0.0, False)
+        if agent.last_label.startswith("prevent:"):
+            prevented += 1
+            assert agent._contingency_risk(obs, action, worst[1]) < worst[0]
+            assert np.count_nonzero(np.asarray(action.redispatch)) == 2
+        obs, _, done, info = e.step(action)
+        assert not (info["is_illegal"] or info["is_ambiguous"] or done)
+    assert prevented > 0
