@@ -31,12 +31,14 @@ DEFAULTS = {
     "early_stop_risk": None,
     "maintenance_horizon": 12,
     "emergency_full_table": False,  # still overloaded after the top-K: search the rest of the table too
+    "widen_when_lost": False,  # the same, but only when do-nothing is simulated to end the game
     "overflow_weight": 0.0,  # > 0: an overloaded line weighs more as its overflow counter nears the limit
     "overflow_allowed": 2,  # the environment's NB_TIMESTEP_OVERFLOW_ALLOWED (grid2op's default is 2)
     "attack_lines": [],  # names of the lines an opponent may attack
     "fragility_penalty": 0.1,  # risk added per attack line whose loss alone would split the grid
     "redispatch": False,  # the best topology leaves risk >= rho_threshold: try shifting generation on top of it
     "n1_limit": None,  # a number: shift generation ahead of time while losing one attack line would exceed it
+    "n1_budget": 60.0,  # MW: preventive shifts stop once the summed |target dispatch| reaches this
 }
 
 
@@ -62,6 +64,7 @@ class SASAgent(BaseAgent):
         self.early_stop_risk = None if cfg["early_stop_risk"] is None else float(cfg["early_stop_risk"])
         self.maintenance_horizon = int(cfg["maintenance_horizon"])
         self.emergency_full_table = bool(cfg["emergency_full_table"])
+        self.widen_when_lost = bool(cfg["widen_when_lost"])
         self.redispatch = bool(cfg["redispatch"])
         if self.k < 0:
             raise ValueError(f"config 'k' must be >= 0, got {self.k}")
@@ -69,6 +72,7 @@ class SASAgent(BaseAgent):
         islanding = rules.Islanding(action_space, lines) if lines else None  # also checks the names
         self.islanding = islanding if float(cfg["fragility_penalty"]) else None
         self.n1_limit = None if cfg["n1_limit"] is None else float(cfg["n1_limit"])
+        self.n1_budget = float(cfg["n1_budget"])
         self.attack_ids = [list(action_space.name_line).index(n) for n in lines]
         if self.n1_limit is not None and not self.attack_ids:
             raise ValueError("config 'n1_limit' needs 'attack_lines' (the lines whose loss to anticipate)")
@@ -136,7 +140,8 @@ class SASAgent(BaseAgent):
         ranking = top_k(self.policy.scores(obs), len(self.table))
         candidates = itertools.chain(reconnect, rules.table_candidates(obs, self.table, ranking[: self.k], asp))
         found = search(obs, candidates, self.evaluate, dn_risk, self.early_stop_risk)
-        if self.emergency_full_table and (found is None or found.risk >= 1.0) and self.k < len(ranking):
+        widen = self.emergency_full_table or (self.widen_when_lost and dn_risk is None)
+        if widen and (found is None or found.risk >= 1.0) and self.k < len(ranking):
             # the action set did not clear the overload: widen to the rest of the table (the paper's K = N)
             baseline = found.risk if found else dn_risk
             rest = rules.table_candidates(obs, self.table, ranking[self.k :], asp)
@@ -176,6 +181,9 @@ class SASAgent(BaseAgent):
         """
         asp = self.action_space
         risk_now, line = worst
+        room = self.n1_budget - float(np.abs(np.asarray(obs.target_dispatch)).sum())
+        if room < 0.5:  # keep the rest of the generators' flexibility for corrective shifts
+            return None
         p = np.asarray(obs.gen_p, dtype=np.float64)
         up = np.minimum(np.asarray(asp.gen_max_ramp_up), np.asarray(asp.gen_pmax) - p)
         down = np.minimum(np.asarray(asp.gen_max_ramp_down), p - np.asarray(asp.gen_pmin))
@@ -194,7 +202,7 @@ class SASAgent(BaseAgent):
         g_down = max((g for g in downs if g != g_up), key=sensitivity.get, default=None)
         if g_down is None or sensitivity[g_up] >= sensitivity[g_down]:
             return None
-        amount = float(min(up[g_up], down[g_down]))
+        amount = float(min(up[g_up], down[g_down], room / 2))
         shift = asp({"redispatch": [(g_up, amount), (g_down, -amount)]})
         if self._contingency_risk(obs, shift, int(line)) >= risk_now - 1e-3:
             return None

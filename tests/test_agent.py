@@ -260,3 +260,19 @@ def test_preventive_shift_lowers_the_worst_contingency():
         obs, _, done, info = e.step(action)
         assert not (info["is_illegal"] or info["is_ambiguous"] or done)
     assert prevented > 0
+
+
+@pytest.mark.parametrize("lost", [False, True])
+def test_widen_when_lost_only_when_do_nothing_ends_the_game(monkeypatch, lost):
+    import submission.search as search_module
+
+    e = env(CASE14)
+    agent = eager_agent(e, k=1, widen_when_lost=True)
+    obs = e.reset()
+    do_nothing = e.action_space({})
+    # do-nothing ends the game (None) or merely overloads; no candidate clears the overload
+    fake = lambda obs, action, score=None: (None if lost else 1.6) if action == do_nothing else 1.5  # noqa: E731
+    monkeypatch.setattr(search_module, "simulated_risk", fake)
+    agent.act(obs, 0.0)
+    n_changes = len(list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space)))
+    assert agent.n_simulate == (1 + n_changes if lost else 2)
