@@ -22,3 +22,6 @@ models=submission/models
 # measured: the learned K=100 agent lost full survival on track 2, so the shipped config keeps table order
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set 'policy="table-order"' --set k=null \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 0-9: learned K=100 ends scenario 002 at step 399 (x1) and 401 (x2.5), with emergency_full_table at 400 (x1); table order with K=N survives all 20 episodes"
+# measured on validation seeds 50000-50009 (README, "Corrective redispatch"): redispatch and widen_when_lost help track 1
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set redispatch=true --set widen_when_lost=true \
+  --why "evaluate.py --seeds 50000-50009 (validation): no redispatch 69.33, redispatch 73.63, redispatch + widen_when_lost 73.70 (redispatch + emergency_full_table 67.59, + islanding check 70.37, + preventive n1 shifts 53.3-63.8: not kept). Seeds 0-9 with this config: 61.21 -> 61.34, every episode beyond do-nothing"

@@ -32,6 +32,11 @@ from training.es import SharedNoiseTable
 from training.model import flat_to_params
 from training.scenarios import make_env, mixes
 
+#: ES learns the ranking of the topology search (the paper's SAS). The additions around it that do not rank table
+#: actions stay off in training rollouts, whatever the model's config.json says: they would blur the fitness of
+#: the ranking, and shipped weights must not change when one of them is switched on after training.
+SEARCH_ONLY = {"redispatch": False, "widen_when_lost": False, "emergency_full_table": False, "n1_limit": None}
+
 
 class EpisodeSpec(NamedTuple):
     """One training or validation episode; both members of a mirrored pair play the same spec."""
@@ -82,7 +87,8 @@ class RolloutWorker:
         self.envs = mixes(self.env)
         config = read_config(Path(model_dir))
         first = next(iter(self.envs.values()))
-        self.agent = load_agent(first.action_space, model_dir, overrides={"k": train_k, "policy": "table-order"})
+        overrides = {**SEARCH_ONLY, "k": train_k, "policy": "table-order"}
+        self.agent = load_agent(first.action_space, model_dir, overrides=overrides)
         self.template = {k: np.asarray(v) for k, v in template.items()}
         self.policy = MLPPolicy(self.template, config["features"])
         if self.policy.n_actions != len(self.agent.table):
