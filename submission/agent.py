@@ -147,18 +147,17 @@ class SASAgent(BaseAgent):
             rest = rules.table_candidates(obs, self.table, ranking[self.k :], asp)
             found = search(obs, rest, self.evaluate, baseline, self.early_stop_risk) or found
         if self.redispatch and (found is None or found.risk >= self.rho_threshold):
-            found = self._shift_generation(obs, found or SearchResult(self.do_nothing, "do-nothing", dn_risk, 0))
+            lost = math.inf if dn_risk is None else dn_risk
+            found = self._shift_generation(obs, found or SearchResult(self.do_nothing, "do-nothing", lost, 0))
         return (found.action, found.label) if found else (self.do_nothing, "do-nothing")
 
     # -- anticipating the loss of an attack line (N-1 on the attackable lines) ---------------------------------
     def _contingency_risk(self, obs: Any, action: Any, line: int) -> float:
         """Risk after ``action`` with ``line`` lost too; infinite when that ends the game or is not simulable."""
         self.evaluate.n_simulate += 1
-        value = simulated_risk(obs, action + self.cut(line))
+        cut = self.action_space({"set_line_status": [(line, -1)]})
+        value = simulated_risk(obs, action + cut)
         return math.inf if value is None else value
-
-    def cut(self, line: int) -> Any:
-        return self.action_space({"set_line_status": [(line, -1)]})
 
     def _worst_contingency(self, obs: Any) -> tuple[float, int] | None:
         """(risk, line) of the worst connected attack line whose loss the grid survives, or None."""
@@ -213,7 +212,7 @@ class SASAgent(BaseAgent):
             shift, f"prevent:{asp.name_line[line]}:{asp.name_gen[g_down]}>{asp.name_gen[g_up]}", value, 1
         )
 
-    def _shift_generation(self, obs: Any, base: SearchResult) -> SearchResult:
+    def _shift_generation(self, obs: Any, base: SearchResult) -> SearchResult | None:
         """Redispatch on top of ``base``: every single shift between two generators, then the best disjoint ones
         combined (one action may redispatch any number of generators)."""
         scored = []
@@ -222,7 +221,7 @@ class SASAgent(BaseAgent):
             if value is not None and value < base.risk:
                 scored.append((value, label, action, pair))
         if not scored:
-            return base
+            return base if math.isfinite(base.risk) else None
         scored.sort(key=lambda item: item[0])
         best = SearchResult(scored[0][2], scored[0][1], scored[0][0], len(scored))
         used, combined, labels = set(scored[0][3]), scored[0][2], [scored[0][1]]

@@ -276,3 +276,16 @@ def test_widen_when_lost_only_when_do_nothing_ends_the_game(monkeypatch, lost):
     agent.act(obs, 0.0)
     n_changes = len(list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space)))
     assert agent.n_simulate == (1 + n_changes if lost else 2)
+
+
+def test_redispatch_when_do_nothing_and_every_topology_fail(monkeypatch):
+    import submission.search as search_module
+
+    e = env(CASE14)
+    agent = eager_agent(e, redispatch=True)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    shifted = lambda action: np.any(np.asarray(action.redispatch) != 0)  # noqa: E731
+    fake = lambda obs, action, score=None: 1.2 if shifted(action) else None  # noqa: E731
+    monkeypatch.setattr(search_module, "simulated_risk", fake)
+    action = agent.act(obs, 0.0)
+    assert agent.last_label.startswith("do-nothing+shift:") and shifted(action)
