@@ -102,9 +102,9 @@ def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: An
 def redispatch_shifts(obs: Any, action_space: Any, base: Any) -> Iterator[tuple[tuple[str, Any], tuple[int, int]]]:
     """``base``'s action plus a shift of generation from one redispatchable generator to another.
 
-    Yields ``((label, action), (up, down))`` with the two generators' indices.
     For every ordered pair (up, down) of redispatchable generators with room to move, the largest amount both
-    ramps and limits allow this step. Target dispatch persists, so shifts repeated over steps accumulate.
+    ramps and limits allow this step; yields ``((label, action), (up, down))`` with the two generators' indices.
+    Target dispatch persists, so shifts repeated over steps accumulate.
     """
     gens = np.flatnonzero(np.asarray(action_space.gen_redispatchable))
     p = np.asarray(obs.gen_p, dtype=np.float64)
@@ -166,7 +166,7 @@ class Islanding:
         node_ex = self._node(self.line_sub[1], np.maximum(bus_ex, 1))
         inj_bus = topo[self.inj_pos]
         inj_nodes = self._node(self.inj_sub[inj_bus > 0], inj_bus[inj_bus > 0])
-        n_nodes = 2 * self.n_sub
+        n_nodes = max(2, int(topo.max())) * self.n_sub  # grids may have more than two busbars per substation
         result = 0
         for line in self.lines:
             if not connected[line]:
