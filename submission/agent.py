@@ -73,7 +73,7 @@ class SASAgent(BaseAgent):
         self.islanding = islanding if float(cfg["fragility_penalty"]) else None
         self.n1_limit = None if cfg["n1_limit"] is None else float(cfg["n1_limit"])
         self.n1_budget = float(cfg["n1_budget"])
-        self.attack_ids = [list(action_space.name_line).index(n) for n in lines]
+        self.attack_ids = [int(line) for line in islanding.lines] if islanding else []
         if self.n1_limit is not None and not self.attack_ids:
             raise ValueError("config 'n1_limit' needs 'attack_lines' (the lines whose loss to anticipate)")
         score = RiskModel(
@@ -183,9 +183,7 @@ class SASAgent(BaseAgent):
         room = self.n1_budget - float(np.abs(np.asarray(obs.target_dispatch)).sum())
         if room < 0.5:  # keep the rest of the generators' flexibility for corrective shifts
             return None
-        p = np.asarray(obs.gen_p, dtype=np.float64)
-        up = np.minimum(np.asarray(asp.gen_max_ramp_up), np.asarray(asp.gen_pmax) - p)
-        down = np.minimum(np.asarray(asp.gen_max_ramp_down), p - np.asarray(asp.gen_pmin))
+        up, down = rules.redispatch_room(obs, asp)
         sensitivity = {}
         for g in np.flatnonzero(np.asarray(asp.gen_redispatchable)):
             amount = float(up[g]) if up[g] >= 0.5 else -float(down[g]) if down[g] >= 0.5 else 0.0

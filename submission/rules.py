@@ -99,6 +99,14 @@ def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: An
         yield f"table:{index}", action
 
 
+def redispatch_room(obs: Any, action_space: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Per generator, how far (MW) it may move up and down this step: its ramp, bounded by its limits."""
+    p = np.asarray(obs.gen_p, dtype=np.float64)
+    up = np.minimum(np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_pmax) - p)
+    down = np.minimum(np.asarray(action_space.gen_max_ramp_down), p - np.asarray(action_space.gen_pmin))
+    return up, down
+
+
 def redispatch_shifts(obs: Any, action_space: Any, base: Any) -> Iterator[tuple[tuple[str, Any], tuple[int, int]]]:
     """``base``'s action plus a shift of generation from one redispatchable generator to another.
 
@@ -107,9 +115,7 @@ def redispatch_shifts(obs: Any, action_space: Any, base: Any) -> Iterator[tuple[
     Target dispatch persists, so shifts repeated over steps accumulate.
     """
     gens = np.flatnonzero(np.asarray(action_space.gen_redispatchable))
-    p = np.asarray(obs.gen_p, dtype=np.float64)
-    up = np.minimum(np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_pmax) - p)
-    down = np.minimum(np.asarray(action_space.gen_max_ramp_down), p - np.asarray(action_space.gen_pmin))
+    up, down = redispatch_room(obs, action_space)
     names = action_space.name_gen
     for g_up in gens:
         for g_down in gens:
