@@ -13,13 +13,14 @@ from typing import Any
 
 import numpy as np
 
+from .config import ModelError
 from .rules import sub_slices
 from .signature import grid_signature
 
 TABLE_FORMAT = "sas-action-table/1"
 
 
-class ActionTableError(ValueError):
+class ActionTableError(ModelError):
     """The stored table does not fit the grid it is loaded on, or one of its entries is malformed."""
 
 
@@ -49,6 +50,10 @@ def read_table(path: Path) -> dict:
         raise ActionTableError(f"{path} is not an action table of format {TABLE_FORMAT!r}")
     if not isinstance(doc.get("actions"), list):
         raise ActionTableError(f"{path} has no list under 'actions'")
+    if doc.get("n_actions", len(doc["actions"])) != len(doc["actions"]):
+        raise ActionTableError(f"{path}: 'n_actions' says {doc['n_actions']} but 'actions' holds {len(doc['actions'])}")
+    if not doc["actions"]:
+        raise ActionTableError(f"{path}: the table holds no action")
     return doc
 
 
@@ -73,6 +78,20 @@ class ActionTable:
         for i, action in enumerate(self.actions):
             self.sub_ids[i], target = self._topology_of(i, action)
             self.targets.append(target)
+        self._check_unique()
+
+    def _check_unique(self) -> None:
+        """Two entries setting the same buses on the same substation waste a slot of the action set."""
+        first: dict[tuple, int] = {}
+        duplicates = []
+        for i, (sub, target) in enumerate(zip(self.sub_ids, self.targets, strict=True)):
+            key = (int(sub), tuple(int(x) for x in target))
+            if key in first:
+                duplicates.append(f"{i} repeats {first[key]}")
+            first.setdefault(key, i)
+        if duplicates:
+            shown = ", ".join(duplicates[:5]) + (" ..." if len(duplicates) > 5 else "")
+            raise ActionTableError(f"{self.path}: {len(duplicates)} duplicate action(s): {shown}")
 
     def _build(self, index: int, action_dict: Any, action_space: Any) -> Any:
         if not isinstance(action_dict, dict) or not action_dict:

@@ -1,4 +1,8 @@
-"""Find the model folder that matches a grid and build the agent from it."""
+"""Find the model folder that matches a grid, check every file in it, and build the agent from it.
+
+Everything is checked here, when the agent is built: a broken model folder fails with an error naming the file
+and what is wrong with it, instead of an agent that falls back to do-nothing at every step of the episode.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ from typing import Any
 
 from .actions import ActionTable
 from .agent import SASAgent
+from .config import ModelError, validate_config
 from .policy import build_policy
 from .signature import grid_signature
 
@@ -18,21 +23,26 @@ class UnsupportedGridError(ValueError):
     """No bundled model was built for this grid."""
 
 
-def read_config(model_dir: Path) -> dict:
-    path = Path(model_dir) / "config.json"
+def _read_json(path: Path) -> Any:
     try:
-        config = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"cannot read {path}: {exc}") from exc
-    for key in ("grid_signature", "table"):
-        if key not in config:
-            raise ValueError(f"{path} lacks the key {key!r}")
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"cannot read {path}: {exc}") from exc
+
+
+def read_config(model_dir: Path) -> dict:
+    """The folder's config.json as written (no defaults filled in), after checking every key in it."""
+    path = Path(model_dir) / "config.json"
+    config = _read_json(path)
+    validate_config(config, path)
     return config
 
 
 def supported_models(root: Path) -> dict[str, dict]:
     """Model folder name -> its config, for every folder under ``root/models`` with a config.json."""
     models = Path(root) / MODELS_DIR
+    if not models.is_dir():
+        raise ModelError(f"{models} does not exist: the submission ships no model folder")
     return {d.name: read_config(d) for d in sorted(models.iterdir()) if (d / "config.json").is_file()}
 
 
@@ -50,15 +60,43 @@ def find_model(action_space: Any, root: Path) -> Path:
     )
 
 
-def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None) -> SASAgent:
-    """Build the agent from one model folder; ``overrides`` replace config keys (e.g. ``{"k": 10}``)."""
+def check_manifest(model_dir: Path) -> dict:
+    """MANIFEST.json must be there: it says which commands, commit and data produced the folder's files."""
+    path = Path(model_dir) / "MANIFEST.json"
+    if not path.is_file():
+        raise ModelError(f"{path} is missing: every model folder records how its files were produced")
+    manifest = _read_json(path)
+    if not isinstance(manifest, dict) or not manifest:
+        raise ModelError(f"{path}: expected a non-empty JSON object of stages, found {manifest!r}")
+    return manifest
+
+
+def check_attack_lines(config: dict, action_space: Any, path: Path) -> None:
+    names = {str(n) for n in action_space.name_line}
+    unknown = [n for n in config["attack_lines"] if n not in names]
+    if unknown:
+        raise ModelError(f"{path}: 'attack_lines' names lines this grid does not have: {unknown}")
+
+
+def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None, parameters: Any = None) -> SASAgent:
+    """Build the agent from one model folder; ``overrides`` replace config keys (e.g. ``{"k": 10}``).
+
+    ``parameters`` are the environment's grid2op Parameters: their ``MAX_SIMULATE_PER_STEP`` and
+    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget.
+    """
     model_dir = Path(model_dir)
-    config = {**read_config(model_dir), **(overrides or {})}
+    path = model_dir / "config.json"
+    raw = {**read_config(model_dir), **(overrides or {})}
+    config = validate_config(raw, f"{path} (with overrides {overrides})" if overrides else path)
+    check_manifest(model_dir)
+    check_attack_lines(config, action_space, path)
     table = ActionTable(model_dir / config["table"], action_space)
-    policy = build_policy(config, model_dir, len(table))
-    return SASAgent(action_space, table, policy, config)
+    policy = build_policy(config, model_dir, len(table), action_space)
+    limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
+    return SASAgent(action_space, table, policy, config, limits)
 
 
 def make_agent(env: Any, this_directory_path: str | Path) -> SASAgent:
-    """Codalab's entry point: the SAS agent for the grid of ``env``."""
-    return load_agent(env.action_space, find_model(env.action_space, Path(this_directory_path)))
+    """Codalab's entry point: the SAS agent for the grid of ``env``, every file of its model checked."""
+    model = find_model(env.action_space, Path(this_directory_path))
+    return load_agent(env.action_space, model, parameters=getattr(env, "parameters", None))

@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .features import extract
+from .config import ModelError
+from .features import extract, spec_width
 
 N_LAYERS = 4
 
@@ -79,22 +80,67 @@ class MLPPolicy:
 
 
 def load_params(path: Path) -> dict[str, np.ndarray]:
-    """Load ``weights.npz`` without pickle."""
-    with np.load(path, allow_pickle=False) as data:
-        return {k: data[k] for k in data.files}
+    """Load ``weights.npz`` without pickle; any unreadable file is a :class:`ModelError` naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except Exception as exc:  # numpy raises many kinds for a corrupt archive; none of them names the file
+        raise ModelError(f"{path}: not a readable .npz of arrays ({type(exc).__name__}: {exc})") from exc
 
 
-def build_policy(config: dict, model_dir: Path, n_actions: int) -> TableOrderPolicy | MLPPolicy:
-    """The policy named by ``config["policy"]``, checked against the table size."""
-    mode = config.get("policy", "table-order")
-    if mode == "table-order":
+def check_params(params: dict[str, np.ndarray], n_features: int, n_actions: int, hidden: Any, path: Path) -> None:
+    """Names, shapes and values of the policy arrays against the feature spec, the table and ``hidden``.
+
+    Every problem is listed in one :class:`ModelError`: missing or extra arrays, a shape that does not chain
+    ``n_features -> hidden... -> n_actions``, non-finite values, and non-positive normalisation std.
+    """
+    widths = [n_features, *(hidden or [None] * (N_LAYERS - 1)), n_actions]
+    expected = {"mean": (n_features,), "std": (n_features,)}
+    for i in range(N_LAYERS):
+        expected[f"W{i}"], expected[f"b{i}"] = (widths[i], widths[i + 1]), (widths[i + 1],)
+    problems = []
+    if len(widths) != N_LAYERS + 1:
+        problems.append(f"config 'hidden' must list {N_LAYERS - 1} widths, found {list(hidden)}")
+    missing, extra = sorted(set(expected) - set(params)), sorted(set(params) - set(expected))
+    if missing or extra:
+        problems.append(f"arrays expected {sorted(expected)}; missing {missing}, unexpected {extra}")
+    for name, shape in expected.items():
+        if name not in params:
+            continue
+        found = np.asarray(params[name]).shape
+        if len(found) != len(shape) or any(
+            want is not None and want != got for want, got in zip(shape, found, strict=False)
+        ):
+            wanted = "(" + ", ".join("?" if w is None else str(w) for w in shape) + ")"
+            problems.append(f"{name} has shape {found}, expected {wanted}")
+        elif not np.issubdtype(np.asarray(params[name]).dtype, np.floating):
+            problems.append(f"{name} has dtype {np.asarray(params[name]).dtype}, expected floating point")
+        elif not np.all(np.isfinite(params[name])):
+            problems.append(f"{name} holds {int(np.sum(~np.isfinite(params[name])))} non-finite values")
+    if not problems and not np.all(params["std"] > 0):
+        problems.append(f"std must be > 0 everywhere; {int(np.sum(params['std'] <= 0))} entries are not")
+    if not problems:  # chain the unknown hidden widths
+        for i in range(1, N_LAYERS):
+            if params[f"W{i}"].shape[0] != params[f"W{i - 1}"].shape[1]:
+                problems.append(
+                    f"W{i} has {params[f'W{i}'].shape[0]} inputs but W{i - 1} has "
+                    f"{params[f'W{i - 1}'].shape[1]} outputs"
+                )
+    if problems:
+        raise ModelError(f"{path}: " + "; ".join(problems))
+
+
+def build_policy(config: dict, model_dir: Path, n_actions: int, grid: Any) -> TableOrderPolicy | MLPPolicy:
+    """The policy named by ``config["policy"]``, its weights checked against the features and the table."""
+    if config["policy"] == "table-order":
         return TableOrderPolicy(n_actions)
-    if mode != "learned":
-        raise ValueError(f"config 'policy' must be 'table-order' or 'learned', not {mode!r}")
-    path = Path(model_dir) / config.get("weights", "weights.npz")
+    path = Path(model_dir) / config["weights"]
     if not path.is_file():
-        raise FileNotFoundError(f"config says policy 'learned' but {path} does not exist")
-    policy = MLPPolicy(load_params(path), config["features"])
-    if policy.n_actions != n_actions:
-        raise ValueError(f"{path} scores {policy.n_actions} actions but the table has {n_actions}")
-    return policy
+        raise ModelError(f"{Path(model_dir) / 'config.json'}: 'policy' is 'learned' but {path} does not exist")
+    try:
+        n_features = spec_width(config["features"], grid)
+    except ValueError as exc:
+        raise ModelError(f"{Path(model_dir) / 'config.json'}: 'features': {exc}") from exc
+    params = load_params(path)
+    check_params(params, n_features, n_actions, config.get("hidden"), path)
+    return MLPPolicy(params, config["features"])

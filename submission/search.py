@@ -4,17 +4,19 @@ Risk is the highest line loading (max rho) that ``obs.simulate`` predicts for th
 dropped when the simulation raises, reports an illegal or ambiguous action or an exception, ends the game, or
 yields a non-finite risk. The search returns the best candidate only when it beats doing nothing.
 
-Two optional refinements of the risk (both off unless the model's config.json sets them, see ``RiskModel``):
-overloaded lines weigh more the closer their overflow counter is to the disconnection limit, and a topology
-in which the loss of one attackable line would split the grid pays a penalty.
+Every simulation of a step goes through one :class:`Evaluator`, which holds the step's :class:`Budget`
+(simulate calls and wall-clock time): once it is spent, nothing more is simulated and the search plays the best
+candidate confirmed so far.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import time
+import traceback
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,98 +36,112 @@ def risk(sim_obs: Any) -> float:
     return float(rho.max())
 
 
-@dataclass
-class RiskModel:
-    """The risk of a simulated observation: max rho, optionally refined.
-
-    Args:
-        overflow_weight: an overloaded line (rho > 1) counts as ``rho * (1 + overflow_weight * t / allowed)``
-            where ``t`` is its overflow counter after the step (capped at ``allowed``). At the same loading, a
-            line about to be disconnected by its protection is riskier than one that just went over.
-        overflow_allowed: the environment's ``NB_TIMESTEP_OVERFLOW_ALLOWED``.
-        islanding: counts the attackable lines whose loss alone would split the grid (``rules.Islanding``).
-        fragility_penalty: added to the risk per such line.
-    """
-
-    overflow_weight: float = 0.0
-    overflow_allowed: int = 2
-    islanding: Any = None
-    fragility_penalty: float = 0.0
-
-    def __call__(self, sim_obs: Any) -> float:
-        value = risk(sim_obs)
-        if not math.isfinite(value):
-            return value
-        if self.overflow_weight and value > 1.0:
-            rho = np.asarray(sim_obs.rho, dtype=np.float64)
-            over = rho > 1.0
-            timers = np.minimum(np.asarray(sim_obs.timestep_overflow)[over], self.overflow_allowed)
-            value = float(np.max(rho[over] * (1.0 + self.overflow_weight * timers / self.overflow_allowed)))
-        if self.islanding is not None and self.fragility_penalty:
-            value += self.fragility_penalty * self.islanding.count(sim_obs)
-        return value
-
-
 def rejected(info: dict) -> bool:
     """The simulation refused or failed the action: illegal, ambiguous, or an exception inside grid2op."""
     return bool(info.get("is_illegal") or info.get("is_ambiguous") or info.get("exception"))
 
 
-def simulated_risk(obs: Any, action: Any, score: Any = risk) -> float | None:
-    """Risk after ``action`` by ``obs.simulate`` (scored by ``score``), or None when the candidate is dropped."""
-    try:
-        sim_obs, _, done, info = obs.simulate(action)
-    except Exception as exc:  # a raising backend is a dropped candidate, never a crash
-        logger.debug("simulate raised %r", exc)
-        return None
-    if done or rejected(info):
-        return None
-    value = score(sim_obs)
-    return value if math.isfinite(value) else None
+@dataclass
+class Budget:
+    """What one act() may spend: simulate calls and milliseconds (None: no limit of that kind).
+
+    ``calls_left_in_episode`` mirrors grid2op's ``MAX_SIMULATE_PER_EPISODE`` when the environment sets it.
+    """
+
+    max_calls: int | None = None
+    max_ms: float | None = None
+    calls_left_in_episode: int | None = None
+    calls: int = 0
+    started: float = field(default_factory=time.perf_counter)
+
+    def start_step(self) -> None:
+        self.calls, self.started = 0, time.perf_counter()
+
+    def elapsed_ms(self) -> float:
+        return (time.perf_counter() - self.started) * 1000.0
+
+    def left(self) -> bool:
+        """True while another simulate call fits in the step's (and the episode's) budget."""
+        if self.max_calls is not None and self.calls >= self.max_calls:
+            return False
+        if self.calls_left_in_episode is not None and self.calls_left_in_episode <= 0:
+            return False
+        return self.max_ms is None or self.elapsed_ms() < self.max_ms
+
+    def spend(self) -> None:
+        self.calls += 1
+        if self.calls_left_in_episode is not None:
+            self.calls_left_in_episode -= 1
 
 
 @dataclass
 class Evaluator:
-    """Counts simulate calls and applies the optional stress test (a line soon out for maintenance).
+    """Simulates candidates within the budget, counts calls and errors, applies the optional stress test.
 
     With ``stress`` set, a candidate is also simulated combined with ``stress`` (the disconnection of the lines
     about to go into maintenance); its risk is the worse of the two, so a topology that only holds while those
     lines are in service loses. When the combination is not a legal single action (e.g. the candidate itself
-    changes a line status), only the plain simulation counts. ``score`` turns a simulated observation into a
-    risk (plain max rho, or a :class:`RiskModel`).
+    changes a line status), only the plain simulation counts. A simulation that raises drops the candidate and is
+    counted in ``n_errors`` (the first traceback is kept in ``first_error``): it is never normal.
     """
 
+    budget: Budget = field(default_factory=Budget)
     stress: Any = None
-    score: Any = risk
     n_simulate: int = 0
+    n_errors: int = 0
+    first_error: str | None = None
+    exhausted: bool = False
     best_risk: float = math.inf
     best_action: Any = None
+    best_label: str = ""
 
     def start_step(self, stress: Any = None) -> None:
-        """Forget the previous step's best candidate and set this step's stress test."""
-        self.stress, self.best_risk, self.best_action = stress, math.inf, None
+        """Forget the previous step's best candidate, restart the step's budget, set this step's stress test."""
+        self.stress, self.best_risk, self.best_action, self.exhausted = stress, math.inf, None, False
+        self.budget.start_step()
 
-    def __call__(self, obs: Any, action: Any) -> float | None:
+    def __call__(self, obs: Any, action: Any, label: str = "") -> float | None:
+        """The candidate's risk, or None when it is dropped or the budget is spent (then ``exhausted`` is set)."""
         value = self._evaluate(obs, action)
         if value is not None and value < self.best_risk:
-            self.best_risk, self.best_action = value, action
+            self.best_risk, self.best_action, self.best_label = value, action, label
         return value
 
-    def _evaluate(self, obs: Any, action: Any) -> float | None:
-        self.n_simulate += 1
-        plain = simulated_risk(obs, action, self.score)
-        if plain is None or self.stress is None:
-            return plain
+    def simulate(self, obs: Any, action: Any) -> tuple[Any, bool, dict] | None:
+        """One counted ``obs.simulate``; None when the budget is spent or the simulation raised."""
+        if not self.budget.left():
+            self.exhausted = True
+            return None
+        self.budget.spend()
         self.n_simulate += 1
         try:
+            sim_obs, _, done, info = obs.simulate(action)
+        except Exception:  # a raising backend is a dropped candidate, never a crash; but it is counted
+            self.n_errors += 1
+            if self.first_error is None:
+                self.first_error = traceback.format_exc()
+                logger.error("obs.simulate raised (first time this episode):\n%s", self.first_error)
+            return None
+        return sim_obs, bool(done), info
+
+    def _evaluate(self, obs: Any, action: Any) -> float | None:
+        result = self.simulate(obs, action)
+        if result is None or result[1] or rejected(result[2]):
+            return None
+        plain = risk(result[0])
+        if not math.isfinite(plain):
+            return None
+        if self.stress is None:
+            return plain
+        try:
             combined = action + self.stress
-            sim_obs, _, done, info = obs.simulate(combined)
         except Exception:
             return plain
-        if rejected(info):
+        stressed = self.simulate(obs, combined)
+        if stressed is None or rejected(stressed[2]):
             return plain
-        stressed = STRESS_FAILURE_RISK if done else self.score(sim_obs)
-        return max(plain, stressed if math.isfinite(stressed) else STRESS_FAILURE_RISK)
+        value = STRESS_FAILURE_RISK if stressed[1] else risk(stressed[0])
+        return max(plain, value if math.isfinite(value) else STRESS_FAILURE_RISK)
 
 
 @dataclass
@@ -137,31 +153,30 @@ class SearchResult:
 
 
 def search(
-    obs: Any,
-    candidates: Iterable[tuple[str, Any]],
-    evaluate: Evaluator,
-    baseline_risk: float | None,
-    early_stop_risk: float | None = None,
+    obs: Any, candidates: Iterable[tuple[str, Any]], evaluate: Evaluator, baseline_risk: float | None
 ) -> SearchResult | None:
     """Simulate ``(label, action)`` candidates in order; return the minimum-risk one that beats the baseline.
 
     ``baseline_risk`` is do-nothing's risk (None when do-nothing ends the game: then any valid candidate wins).
-    With ``early_stop_risk``, the search stops at the first candidate whose risk is below it.
+    The search stops early when the step's budget is spent: the best candidate simulated so far stands.
     """
     best: SearchResult | None = None
     n = 0
     for label, action in candidates:
         n += 1
-        value = evaluate(obs, action)
-        if value is None:
-            continue
-        if best is None or value < best.risk:
-            best = SearchResult(action, label, value, n)
-        if early_stop_risk is not None and value < early_stop_risk:
+        value = evaluate(obs, action, label)
+        if evaluate.exhausted:
             break
+        if value is not None and (best is None or value < best.risk):
+            best = SearchResult(action, label, value, n)
     if best is None:
         return None
     best.n_candidates = n
     if baseline_risk is not None and best.risk >= baseline_risk:
         return None
     return best
+
+
+def simulated_risk(obs: Any, action: Any) -> float | None:
+    """Risk after ``action`` by one unbudgeted ``obs.simulate``, or None when the candidate is dropped."""
+    return Evaluator()(obs, action)

@@ -8,7 +8,10 @@ from helpers import MODELS, SUBMISSION, env
 
 from submission import make_agent
 from submission.loader import load_agent
-from submission.rules import Islanding, redispatch_shifts, redispatch_unwind, reverts, table_candidates
+from submission.config import ModelError
+from submission.redispatch import shifts as redispatch_shifts
+from submission.redispatch import unwind as redispatch_unwind
+from submission.rules import reverts, table_candidates
 
 CASE14 = "l2rpn_case14_sandbox"
 
@@ -73,7 +76,7 @@ def test_seeded_runs_are_identical():
 
 def test_k_limits_the_action_set():
     e = env(CASE14)
-    agent = eager_agent(e, k=3, early_stop_risk=None)
+    agent = eager_agent(e, k=3)
     e.seed(0)
     obs = e.reset()
     agent.act(obs, 0.0)
@@ -152,47 +155,9 @@ def test_competition_grids_play_legal_steps(name):
         assert len(infos) == 5 and not any(i["is_illegal"] for i in infos)
 
 
-@pytest.mark.parametrize("widen", [False, True])
-def test_emergency_widens_to_the_whole_table_only_when_asked(monkeypatch, widen):
-    import submission.search as search_module
-
-    e = env(CASE14)
-    agent = eager_agent(e, k=1, emergency_full_table=widen)
-    obs = e.reset()
-    # nothing clears the overload
-    monkeypatch.setattr(search_module, "simulated_risk", lambda obs, action, score=None: 1.5)
-    agent.act(obs, 0.0)
-    n_changes = len(list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space)))
-    assert agent.n_simulate == (1 + n_changes if widen else 2)  # do-nothing + the candidates searched
-
-
-def test_islanding_matches_simulated_game_over():
-    """A line counts as fragile exactly when simulating its loss alone ends the game."""
-    e = env(CASE14)
-    obs = e.reset(seed=0, options={"time serie id": 0})
-    for line, name in enumerate(e.name_line):
-        _, _, done, _ = obs.simulate(e.action_space({"set_line_status": [(line, -1)]}))
-        assert Islanding(e.action_space, [str(name)]).count(obs) == int(done), name
-    assert Islanding(e.action_space, [str(n) for n in e.name_line]).count(obs) >= 1  # case14 has radial lines
-
-
-def test_islanding_sees_a_split_substation():
-    e = env(CASE14)
-    obs = e.reset(seed=0, options={"time serie id": 0})
-    meshed = [str(n) for n in e.name_line if Islanding(e.action_space, [str(n)]).count(obs) == 0]
-    # put one line end alone with a load on bus 2 of its substation: that line becomes a bridge
-    load = 0
-    sub = int(e.load_to_subid[load])
-    line = int(np.flatnonzero(e.line_or_to_subid == sub)[0])
-    obs.topo_vect[e.load_pos_topo_vect[load]] = 2
-    obs.topo_vect[e.line_or_pos_topo_vect[line]] = 2
-    assert str(e.name_line[line]) in meshed
-    assert Islanding(e.action_space, [str(e.name_line[line])]).count(obs) == 1
-
-
 def test_attack_lines_must_exist():
     e = env(CASE14)
-    with pytest.raises(ValueError, match="attack_lines.*no_such_line"):
+    with pytest.raises(ModelError, match="attack_lines.*no_such_line"):
         load_agent(e.action_space, MODELS / CASE14, {"attack_lines": ["no_such_line"]})
 
 
@@ -203,7 +168,7 @@ def test_redispatch_shifts_move_generation_between_two_generators():
     shifts = list(redispatch_shifts(obs, e.action_space, base))
     n = int(e.gen_redispatchable.sum())
     assert 0 < len(shifts) <= n * (n - 1)
-    for (label, action), (up, down) in shifts:
+    for label, action, (up, down) in shifts:
         amounts = np.asarray(action.redispatch)
         assert amounts[up] > 0 and amounts[down] == pytest.approx(-amounts[up]) and np.count_nonzero(amounts) == 2
         assert amounts[up] <= e.gen_max_ramp_up[up] + 1e-6 and -amounts[down] <= e.gen_max_ramp_down[down] + 1e-6
@@ -235,57 +200,36 @@ def test_redispatch_plays_legal_shifts():
     assert any("+shift:" in label for label in labels)
 
 
-def test_n1_limit_needs_attack_lines():
-    e = env(CASE14)
-    with pytest.raises(ValueError, match="n1_limit"):
-        load_agent(e.action_space, MODELS / CASE14, {"n1_limit": 1.0})
+def fake_simulate(outcome):
+    """An ``obs.simulate`` answering ``outcome(action)``: a max rho, or None for a game over."""
+    ok = {"is_illegal": False, "is_ambiguous": False, "exception": []}
 
+    def simulate(action, *args, **kwargs):
+        value = outcome(action)
+        done = value is None
+        return SimpleNamespace(rho=np.array([0.0 if done else value])), 0.0, done, ok
 
-def test_preventive_shift_lowers_the_worst_contingency():
-    e = env(CASE14)
-    lines = [str(n) for n in e.name_line[:6]]
-    agent = load_agent(
-        e.action_space, MODELS / CASE14, {"attack_lines": lines, "fragility_penalty": 0, "n1_limit": 0.0}
-    )
-    obs = e.reset(seed=1, options={"time serie id": 0})
-    agent.reset(obs)
-    prevented = 0
-    for _ in range(8):
-        worst = agent._worst_contingency(obs)
-        action = agent.act(obs, 0.0, False)
-        if agent.last_label.startswith("prevent:"):
-            prevented += 1
-            assert agent._contingency_risk(obs, action, worst[1]) < worst[0]
-            assert np.count_nonzero(np.asarray(action.redispatch)) == 2
-        obs, _, done, info = e.step(action)
-        assert not (info["is_illegal"] or info["is_ambiguous"] or done)
-    assert prevented > 0
+    return simulate
 
 
 @pytest.mark.parametrize("lost", [False, True])
-def test_widen_when_lost_only_when_do_nothing_ends_the_game(monkeypatch, lost):
-    import submission.search as search_module
-
+def test_widen_when_lost_only_when_do_nothing_ends_the_game(lost):
     e = env(CASE14)
     agent = eager_agent(e, k=1, widen_when_lost=True)
     obs = e.reset()
     do_nothing = e.action_space({})
     # do-nothing ends the game (None) or merely overloads; no candidate clears the overload
-    fake = lambda obs, action, score=None: (None if lost else 1.6) if action == do_nothing else 1.5  # noqa: E731
-    monkeypatch.setattr(search_module, "simulated_risk", fake)
+    obs.simulate = fake_simulate(lambda action: (None if lost else 1.6) if action == do_nothing else 1.5)
     agent.act(obs, 0.0)
     n_changes = len(list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space)))
     assert agent.n_simulate == (1 + n_changes if lost else 2)
 
 
-def test_redispatch_when_do_nothing_and_every_topology_fail(monkeypatch):
-    import submission.search as search_module
-
+def test_redispatch_when_do_nothing_and_every_topology_fail():
     e = env(CASE14)
     agent = eager_agent(e, redispatch=True)
     obs = e.reset(seed=0, options={"time serie id": 0})
     shifted = lambda action: np.any(np.asarray(action.redispatch) != 0)  # noqa: E731
-    fake = lambda obs, action, score=None: 1.2 if shifted(action) else None  # noqa: E731
-    monkeypatch.setattr(search_module, "simulated_risk", fake)
+    obs.simulate = fake_simulate(lambda action: 1.2 if shifted(action) else None)
     action = agent.act(obs, 0.0)
     assert agent.last_label.startswith("do-nothing+shift:") and shifted(action)

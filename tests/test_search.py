@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from submission.search import STRESS_FAILURE_RISK, Evaluator, RiskModel, risk, search, simulated_risk
+from submission.search import STRESS_FAILURE_RISK, Budget, Evaluator, risk, search, simulated_risk
 
 
 def sim_obs(rho):
@@ -82,13 +82,6 @@ def test_search_when_do_nothing_fails_takes_any_valid_candidate():
     assert found.label == "a"
 
 
-def test_early_stop_skips_remaining_candidates():
-    obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abc", [0.95, 0.6, 0.1], strict=True)})
-    ev = Evaluator()
-    found = search(obs, [(x, x) for x in "abc"], ev, baseline_risk=1.5, early_stop_risk=0.7)
-    assert found.label == "b" and obs.calls == ["a", "b"] and ev.n_simulate == 2
-
-
 def test_evaluator_tracks_best_so_far_and_counts_calls():
     obs = FakeObs({"a": ([0.8], False, ok_info()), "b": ([0.6], False, ok_info()), "c": ([0.7], True, ok_info())})
     ev = Evaluator()
@@ -132,22 +125,35 @@ def test_stress_combination_that_is_illegal_falls_back_to_plain_risk():
     assert Evaluator(stress="stress")(obs, Act("reco")) == pytest.approx(0.7)
 
 
-def timed_obs(rho, timers):
-    return SimpleNamespace(rho=np.asarray(rho, dtype=np.float32), timestep_overflow=np.asarray(timers))
+def test_budget_of_calls_stops_the_search_and_keeps_the_best_so_far():
+    obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abcd", [0.95, 0.6, 0.1, 0.05], strict=True)})
+    ev = Evaluator(Budget(max_calls=2))
+    ev.start_step()
+    found = search(obs, [(x, x) for x in "abcd"], ev, baseline_risk=1.5)
+    assert found.label == "b" and obs.calls == ["a", "b"] and ev.n_simulate == 2 and ev.exhausted
+    ev.start_step()  # a new step has a new budget
+    assert not ev.exhausted and ev(obs, "c") == pytest.approx(0.1)
 
 
-def test_risk_model_defaults_to_max_rho():
-    assert RiskModel()(timed_obs([1.05, 1.02], [0, 3])) == pytest.approx(1.05)
+def test_budget_of_time_stops_the_search():
+    obs = FakeObs({x: ([0.5], False, ok_info()) for x in "ab"})
+    ev = Evaluator(Budget(max_ms=1.0))
+    ev.start_step()
+    ev.budget.started -= 1.0  # a second has passed
+    assert search(obs, [(x, x) for x in "ab"], ev, baseline_risk=1.5) is None and obs.calls == []
 
 
-def test_overflow_weight_makes_a_line_near_its_limit_riskier():
-    model = RiskModel(overflow_weight=0.5, overflow_allowed=3)
-    assert model(timed_obs([1.05, 1.02], [0, 3])) == pytest.approx(1.02 * 1.5)
-    assert model(timed_obs([1.05, 1.02], [1, 9])) == pytest.approx(1.02 * 1.5)  # the counter is capped
-    assert model(timed_obs([0.97, 0.5], [0, 0])) == pytest.approx(0.97)  # nothing overloaded: plain max rho
-    assert model(timed_obs([np.nan, 0.5], [0, 0])) == math.inf
+def test_episode_budget_is_shared_by_the_steps():
+    obs = FakeObs({x: ([0.5], False, ok_info()) for x in "abc"})
+    ev = Evaluator(Budget(calls_left_in_episode=3))
+    for _ in range(2):
+        ev.start_step()
+        search(obs, [(x, x) for x in "ab"], ev, baseline_risk=1.5)
+    assert obs.calls == ["a", "b", "a"] and ev.budget.calls_left_in_episode == 0
 
 
-def test_fragility_penalty_is_added_per_fragile_line():
-    model = RiskModel(islanding=SimpleNamespace(count=lambda obs: 2), fragility_penalty=0.1)
-    assert model(timed_obs([0.8], [0])) == pytest.approx(1.0)
+def test_a_raising_simulate_is_counted_with_its_traceback():
+    obs = FakeObs({"a": RuntimeError("backend crashed"), "b": ([0.5], False, ok_info())})
+    ev = Evaluator()
+    assert ev(obs, "a") is None and ev(obs, "b") == pytest.approx(0.5)
+    assert ev.n_errors == 1 and "backend crashed" in ev.first_error

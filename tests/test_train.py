@@ -176,10 +176,9 @@ def test_draw_specs_respect_seed_ranges():
 def test_worker_trains_the_topology_search_only(tmp_path):
     model = model_copy(tmp_path)
     config = json.loads((model / "config.json").read_text())
-    config.update({"redispatch": True, "widen_when_lost": True, "emergency_full_table": True})
+    config.update({"redispatch": True, "widen_when_lost": True})
     (model / "config.json").write_text(json.dumps(config))
     n_features = extract(env(GRID).reset(seed=0), read_config(model)["features"]).size
     net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, model).table), (8, 8, 8))
     agent = RolloutWorker(GRID, model, net.to_params(), 3, 10000, 1).agent
-    assert not (agent.redispatch or agent.widen_when_lost or agent.emergency_full_table)
-    assert agent.n1_limit is None
+    assert not (agent.redispatch or agent.widen_when_lost)

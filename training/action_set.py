@@ -263,7 +263,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--install", type=Path, help="model folder to install actions.json/config.json/MANIFEST.json")
     p.add_argument("--rho-threshold", type=float, default=0.95, help="config: act when max rho reaches this")
     p.add_argument("--revert-rho", type=float, default=0.8, help="config: revert topology below this max rho")
-    p.add_argument("--early-stop-risk", type=float, default=None, help="config: stop searching below this risk")
     return p.parse_args(argv)
 
 
@@ -320,7 +319,6 @@ def main(argv: list[str] | None = None) -> int:
         thresholds = {
             "rho_threshold": ns.rho_threshold,
             "revert_rho": ns.revert_rho,
-            "early_stop_risk": ns.early_stop_risk,
             "maintenance_horizon": 12,
         }
         install(ns.install, ns.out, env, ns.env, entry, thresholds)

@@ -1,11 +1,12 @@
 """Set inference keys of a model folder's config.json (K, thresholds, switches) and record it in MANIFEST.json.
 
     python -m training.configure --model-dir submission/models/l2rpn_neurips_2020_track1 \\
-        --set emergency_full_table=true --why "evaluate.py seeds 0-9: ..."
+        --set widen_when_lost=true --why "evaluate.py seeds 50000-50009: ..."
 
-Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``, ``'"table-order"'``); only keys the agent reads
-are accepted. ``--from-env NAME`` sets the keys that are facts of the environment rather than choices: the lines
-its opponent attacks (``attack_lines``) and how long a line may stay overloaded (``overflow_allowed``).
+Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``, ``'"table-order"'``); only keys of the submission's
+config schema (``submission/config.py``) are accepted, and the result is validated before it is written.
+``--unset KEY`` removes a key (the default applies). ``--from-env NAME`` sets the keys that are facts of the
+environment rather than choices: the lines its opponent attacks (``attack_lines``).
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ import json
 import sys
 from pathlib import Path
 
-from submission.agent import DEFAULTS
+from submission.config import SCHEMA, ModelError, validate_config
 from training.manifest import command_line, update_manifest
 
-KEYS = {*DEFAULTS, "policy"}  # what the agent reads at load time (the policy mode included)
+KEYS = set(SCHEMA)
 
 
 def parse_setting(text: str) -> tuple[str, object]:
@@ -32,25 +33,34 @@ def parse_setting(text: str) -> tuple[str, object]:
 
 
 def env_settings(name: str) -> dict:
-    """``attack_lines`` and ``overflow_allowed`` read from the environment ``name`` (each mix of a multimix)."""
+    """``attack_lines`` read from the environment ``name`` (the same in each mix of a multimix)."""
     from training.scenarios import make_env, mixes
 
     settings: dict = {}
     for mix in mixes(make_env(name)).values():
         lines = list(mix.get_kwargs().get("kwargs_opponent", {}).get("lines_attacked", []) or [])
-        allowed = int(mix.parameters.NB_TIMESTEP_OVERFLOW_ALLOWED)
-        found = {"attack_lines": [str(n) for n in lines], "overflow_allowed": allowed}
+        found = {"attack_lines": [str(n) for n in lines]}
         if settings and found != settings:
             raise ValueError(f"the mixes of {name} differ in {sorted(k for k in found if found[k] != settings[k])}")
         settings = found
     return settings
 
 
+def earlier_runs(model_dir: Path) -> list[dict]:
+    """The configure runs already recorded in MANIFEST.json, oldest first (each run keeps the ones before it)."""
+    path = model_dir / "MANIFEST.json"
+    last = json.loads(path.read_text()).get("configure") if path.is_file() else None
+    if not last:
+        return []
+    return [*last.get("earlier", []), {k: v for k, v in last.items() if k != "earlier"}]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model-dir", type=Path, required=True, help="model folder holding config.json")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config key to set (repeatable)")
-    p.add_argument("--from-env", metavar="NAME", help="also set attack_lines and overflow_allowed from this env")
+    p.add_argument("--unset", action="append", default=[], metavar="KEY", help="a config key to remove (repeatable)")
+    p.add_argument("--from-env", metavar="NAME", help="also set attack_lines from this env")
     p.add_argument("--why", default="", help="the measurement behind the change, kept in MANIFEST.json")
     ns = p.parse_args(argv)
     path = ns.model_dir / "config.json"
@@ -58,14 +68,18 @@ def main(argv: list[str] | None = None) -> int:
         settings = env_settings(ns.from_env) if ns.from_env else {}
         settings.update(parse_setting(s) for s in ns.set)
         config = json.loads(path.read_text())
-    except (ValueError, OSError) as exc:
+        config.update(settings)
+        for key in ns.unset:
+            if key not in config:
+                raise ValueError(f"--unset {key}: {path} has no such key")
+            del config[key]
+        validate_config(config, path)
+    except (ValueError, OSError, ModelError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    config.update(settings)
     path.write_text(json.dumps(config, indent=2) + "\n")
-    update_manifest(
-        ns.model_dir, "configure", {"command": command_line(), "set": settings, "why": ns.why}, ["config.json"]
-    )
+    entry = {"command": command_line(), "set": settings, "unset": ns.unset, "why": ns.why}
+    update_manifest(ns.model_dir, "configure", entry | {"earlier": earlier_runs(ns.model_dir)}, ["config.json"])
     print(f"{path}: {settings}")
     return 0
 

@@ -35,7 +35,7 @@ from training.scenarios import make_env, mixes
 #: ES learns the ranking of the topology search (the paper's SAS). The additions around it that do not rank table
 #: actions stay off in training rollouts, whatever the model's config.json says: they would blur the fitness of
 #: the ranking, and shipped weights must not change when one of them is switched on after training.
-SEARCH_ONLY = {"redispatch": False, "widen_when_lost": False, "emergency_full_table": False, "n1_limit": None}
+SEARCH_ONLY = {"redispatch": False, "widen_when_lost": False}
 
 
 class EpisodeSpec(NamedTuple):

@@ -1,0 +1,90 @@
+"""Corrective redispatch: shift generation on top of the best topology when the topology alone is not enough.
+
+This project's addition to SAS (not in the paper). For every ordered pair of redispatchable generators the
+largest shift both ramps and limits allow this step is simulated on top of the best topology found; the best
+disjoint shifts are then combined (one grid2op action may redispatch any number of generators). Target dispatch
+persists in grid2op, so shifts repeated over a few steps accumulate; :func:`unwind` walks them back when the
+grid is safe again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from .search import Evaluator, SearchResult
+
+#: smallest shift worth simulating (MW)
+MIN_SHIFT_MW = 0.5
+#: at most this many disjoint shifts are combined into one action
+MAX_COMBINED = 3
+
+
+def room(obs: Any, action_space: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Per generator, how far (MW) it may move up and down this step: its ramp, bounded by its limits."""
+    p = np.asarray(obs.gen_p, dtype=np.float64)
+    up = np.minimum(np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_pmax) - p)
+    down = np.minimum(np.asarray(action_space.gen_max_ramp_down), p - np.asarray(action_space.gen_pmin))
+    return up, down
+
+
+def shifts(obs: Any, action_space: Any, base: SearchResult) -> Iterator[tuple[str, Any, tuple[int, int]]]:
+    """``(label, base action + shift, (up, down))`` for every ordered pair of redispatchable generators."""
+    gens = np.flatnonzero(np.asarray(action_space.gen_redispatchable))
+    up, down = room(obs, action_space)
+    names = action_space.name_gen
+    for g_up in gens:
+        for g_down in gens:
+            amount = float(min(up[g_up], down[g_down]))
+            if g_up == g_down or not amount >= MIN_SHIFT_MW:
+                continue
+            shift = action_space({"redispatch": [(int(g_up), amount), (int(g_down), -amount)]})
+            label = f"{base.label}+shift:{names[g_down]}>{names[g_up]}"
+            yield label, base.action + shift, (int(g_up), int(g_down))
+
+
+def shift_generation(obs: Any, action_space: Any, base: SearchResult, evaluate: Evaluator) -> SearchResult | None:
+    """The lowest-risk of ``base`` alone, ``base`` + one shift, and ``base`` + the best disjoint shifts combined.
+
+    Stops where the step's budget runs out; returns None when nothing (``base`` included) is valid.
+    """
+    scored = []
+    for label, action, pair in shifts(obs, action_space, base):
+        value = evaluate(obs, action, label)
+        if evaluate.exhausted:
+            break
+        if value is not None and value < base.risk:
+            scored.append((value, label, action, pair))
+    if not scored:
+        return base if math.isfinite(base.risk) else None
+    scored.sort(key=lambda item: item[0])
+    best = SearchResult(scored[0][2], scored[0][1], scored[0][0], len(scored))
+    used, combined, labels = set(scored[0][3]), scored[0][2], [scored[0][1]]
+    for _, label, action, pair in scored[1:]:
+        if evaluate.exhausted:
+            break
+        if used & set(pair):
+            continue
+        used |= set(pair)
+        combined = combined + action
+        labels.append(label.rsplit("+", 1)[1])
+        value = evaluate(obs, combined, "+".join(labels))
+        if value is not None and value < best.risk:
+            best = SearchResult(combined, "+".join(labels), value, len(scored))
+        if len(labels) == MAX_COMBINED:
+            break
+    return best
+
+
+def unwind(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
+    """Move every generator's target dispatch back towards zero, as far as its ramp allows this step."""
+    target = np.asarray(obs.target_dispatch, dtype=np.float64)
+    moving = np.flatnonzero(np.abs(target) > 0.1)
+    if moving.size == 0:
+        return []
+    ramp = np.where(target > 0, np.asarray(action_space.gen_max_ramp_down), np.asarray(action_space.gen_max_ramp_up))
+    change = -np.sign(target) * np.minimum(np.abs(target), ramp)
+    return [("unwind-redispatch", action_space({"redispatch": [(int(g), float(change[g])) for g in moving]}))]
