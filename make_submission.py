@@ -163,7 +163,30 @@ def check(name):
             raise ValueError(f"step {step}: act() returned an illegal action: {act}")
         if done:
             obs, reward, done = env.reset(), 0.0, False
-    return {"env": name, "agent": type(agent).__name__, "steps": n_steps}
+    searched = search_once(env, agent, obs)
+    fallbacks, errors = getattr(agent, "n_fallbacks", 0), getattr(agent, "n_exceptions", 0)
+    if fallbacks or errors:
+        trace = getattr(agent, "first_traceback", None) or ""
+        raise RuntimeError(f"the agent fell back {fallbacks} times and caught {errors} exceptions:\n{trace}")
+    return {"env": name, "agent": type(agent).__name__, "steps": n_steps, "searched": searched}
+
+# Fast-forward with do-nothing to the first step a line reaches rho 0.95 and let the agent act there:
+# a quiet grid never makes the agent search, and a broken search must show here, not on Codalab.
+def search_once(env, agent, obs, max_steps=1000):
+    searches = getattr(agent, "n_searches", None)
+    for _ in range(max_steps):
+        if obs.rho.max() >= 0.95:
+            act = agent.act(obs, 0.0, False)
+            _, _, _, info = env.step(act)
+            if info["is_illegal"] or act.is_ambiguous()[0]:
+                raise ValueError(f"act() returned an illegal or ambiguous action at a critical state: {act}")
+            if searches is not None and agent.n_searches == searches:
+                raise RuntimeError(f"the agent did not search at a critical state (max rho {obs.rho.max():.3f})")
+            return "yes"
+        obs, _, done, _ = env.step(env.action_space({}))
+        if done:
+            break
+    return "no critical state"
 
 results, failed = [], False
 for name in names:
@@ -296,9 +319,9 @@ def verify_and_report(output: Path, env_targets: list[str], n_steps: int) -> lis
     t0 = time.perf_counter()
     print(f"verifying in a fresh process on: {', '.join(env_targets)}", flush=True)
     results = verify(output, env_targets, n_steps=n_steps)
-    print(f"{'env':<40} {'agent':<10} {'steps':>5}")
+    print(f"{'env':<40} {'agent':<10} {'steps':>5}  {'searched at a critical state':<28}")
     for r in results:
-        print(f"{r['env']:<40} {r['agent']:<10} {r['steps']:>5}  ok")
+        print(f"{r['env']:<40} {r['agent']:<10} {r['steps']:>5}  {r.get('searched', '?'):<28}  ok")
     print(f"verified in {time.perf_counter() - t0:.1f} s", flush=True)
     return results
 

@@ -89,6 +89,16 @@ def test_broken_submission_fails_with_the_reason(tmp_path: Path, has_case14: Non
     assert "verification failed" in proc.stderr and "boom from the agent" in proc.stderr
 
 
+def test_an_agent_that_falls_back_fails_the_verification(tmp_path: Path, has_case14: None) -> None:
+    source = copy_package(tmp_path / "pkg")
+    with (source / "rules.py").open("a") as f:  # every act() now raises inside the agent and falls back
+        f.write("\n\ndef maintenance_stress(*args, **kwargs):\n    raise RuntimeError('boom inside act')\n")
+    proc = run_cli("--no-score", "--source", str(source), "--output", str(tmp_path / "sub.zip"), "--env",
+                   "l2rpn_case14_sandbox")  # fmt: skip
+    assert proc.returncode == 1
+    assert "fell back 5 times" in proc.stderr and "boom inside act" in proc.stderr
+
+
 def test_refuses_a_zip_over_the_limit(tmp_path: Path) -> None:
     source = tmp_path / "pkg"
     source.mkdir()
