@@ -11,6 +11,7 @@ Two modes, named by ``"policy"`` in config.json:
 
 from __future__ import annotations
 
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,8 @@ class MLPPolicy:
 
 def load_params(path: Path) -> dict[str, np.ndarray]:
     """Load ``weights.npz`` without pickle; any unreadable file is a :class:`ModelError` naming it."""
+    if not zipfile.is_zipfile(path):
+        raise ModelError(f"{path}: not an .npz archive (a zip of .npy arrays, as numpy.savez writes)")
     try:
         with np.load(path, allow_pickle=False) as data:
             return {k: data[k] for k in data.files}
@@ -111,7 +114,9 @@ def check_params(params: dict[str, np.ndarray], n_features: int, n_actions: int,
         if len(found) != len(shape) or any(
             want is not None and want != got for want, got in zip(shape, found, strict=False)
         ):
-            wanted = "(" + ", ".join("?" if w is None else str(w) for w in shape) + ")"
+            wanted = (
+                "(" + ", ".join("?" if w is None else str(w) for w in shape) + ("," if len(shape) == 1 else "") + ")"
+            )
             problems.append(f"{name} has shape {found}, expected {wanted}")
         elif not np.issubdtype(np.asarray(params[name]).dtype, np.floating):
             problems.append(f"{name} has dtype {np.asarray(params[name]).dtype}, expected floating point")

@@ -12,11 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import MODELS, env
 
-from submission.config import ModelError
-from submission.features import spec_width
-from submission.loader import load_agent, make_agent
+sys.path[:0] = [str(Path(__file__).resolve().parents[1])]  # also run as a script: python tests/test_loader.py
+from helpers import MODELS, env  # noqa: E402
+
+from submission.config import ModelError  # noqa: E402
+from submission.features import spec_width  # noqa: E402
+from submission.loader import load_agent, make_agent  # noqa: E402
 
 CASE14 = "l2rpn_case14_sandbox"
 
@@ -100,7 +102,7 @@ TAMPERED = [
     ("zero std", set_array("std", lambda s: np.where(np.arange(s.size) == 5, 0.0, s).astype(np.float32)),
      r"weights\.npz: std must be > 0 everywhere; 1 entries are not"),
     ("garbage weights.npz", write("weights.npz", "not a zip archive"),
-     r"weights\.npz: not a readable \.npz of arrays"),
+     r"weights\.npz: not an \.npz archive"),
     ("rho_threshold is null", edit_config(rho_threshold=None),
      r"config\.json: 'rho_threshold' must be a number in \[0\.0, 10\.0\]; found None"),
     ("misspelled config key", edit_config(rho_treshold=0.9),
@@ -174,7 +176,6 @@ def messages(tmp: Path) -> list[tuple[str, str]]:
 if __name__ == "__main__":
     import tempfile
 
-    sys.path.insert(0, str(Path(__file__).parent))
     with tempfile.TemporaryDirectory() as tmp:
         for case, text in messages(Path(tmp)):
             print(f"| {case} | `{text[:300]}` |")
