@@ -1,7 +1,9 @@
 """training/action_set.py: the unitary topologies it simulates (counted by hand on case14), the substation rings
-and the per-state candidate list, critical-state detection, the ranking and the labels on hand-made records, the
-refused seeds, and the CLI end to end on l2rpn_case14_sandbox: rerunning resumes from states.jsonl without playing
-again, extending the episodes plays only the new ones and gives what a fresh build gives, and the outputs load
+and the per-state candidate list, critical-state detection (line attacks read from grid2op's step info, by hand
+and on track 1, through play_episode), the ranking and the labels on hand-made records, the refused seeds, and the
+CLI end to end on l2rpn_case14_sandbox: rerunning resumes from states.jsonl without playing again, extending the
+episodes plays only the new ones and gives what a fresh build gives, a stop between the two writes of an episode
+resumes to exactly the fresh build, a folder refuses other settings and names them, and the outputs load
 (actions.json with ActionTable, labels.npz without pickle, MANIFEST.json of an installed model folder)."""
 
 import json
@@ -163,44 +165,98 @@ def test_candidates_sample_large_substations_without_repeats():
 # ---------------------------------------------------------------------------------------------------------------
 # critical states
 # ---------------------------------------------------------------------------------------------------------------
-def fake_obs(max_rho, since_attack=()):
-    return SimpleNamespace(rho=np.array([0.1, max_rho, 0.4]), time_since_last_attack=np.array(since_attack, int))
+def fake_obs(max_rho):
+    return SimpleNamespace(rho=np.array([0.1, max_rho, 0.4]))
 
 
 def test_is_critical_by_hand():
-    assert not ab.is_critical(fake_obs(0.79), 0.7, 0.8)
-    assert ab.is_critical(fake_obs(0.80), 0.7, 0.8)  # the threshold itself is critical
-    assert ab.is_critical(fake_obs(0.30), None, 0.8)  # do-nothing simulated to end the game
-    assert ab.is_critical(fake_obs(0.30, [-1, 0]), 0.3, 0.8)  # a line attacked in the last step
-    assert not ab.is_critical(fake_obs(0.30, [-1, 1, 5]), 0.3, 0.8)  # attacks that are over
-    assert not ab.is_critical(SimpleNamespace(rho=np.array([0.3])), 0.3, 0.8)  # no attack attribute at all
+    assert not ab.is_critical(fake_obs(0.79), 0.7, 0.8, False)
+    assert ab.is_critical(fake_obs(0.80), 0.7, 0.8, False)  # the threshold itself is critical
+    assert ab.is_critical(fake_obs(0.30), None, 0.8, False)  # do-nothing simulated to end the game
+    assert ab.is_critical(fake_obs(0.30), 0.3, 0.8, True)  # a line attack started at the last step
 
     obs = env(CASE14).reset(seed=10000, options={"time serie id": 0})
     peak = float(obs.rho.max())
-    assert ab.is_critical(obs, peak, peak) and not ab.is_critical(obs, peak, peak + 1e-3)
+    assert ab.is_critical(obs, peak, peak, False) and not ab.is_critical(obs, peak, peak + 1e-3, False)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="is_critical detects a line attack from obs.time_since_last_attack, which grid2op only fills for "
-    "envs with alerts (dim_alerts > 0); on l2rpn_neurips_2020_track1 it is an empty array, so attacks are "
-    "never seen as critical",
-)
-def test_a_line_attack_on_track1_is_critical():
-    grid = make_env("l2rpn_neurips_2020_track1")
+def attack_info(lines=None, duration=0, n_line=4):
+    """An ``env.step`` info as grid2op writes it: a bool mask of the attacked lines (None: no attack) and the steps
+    the attack has left."""
+    mask = None if lines is None else np.isin(np.arange(n_line), lines)
+    return {"opponent_attack_line": mask, "opponent_attack_sub": None, "opponent_attack_duration": duration}
+
+
+def test_attack_started_by_hand():
+    none, a3, a2, a1 = attack_info(), attack_info([1], 3), attack_info([1], 2), attack_info([1], 1)
+    assert not ab.attack_started(none, None) and not ab.attack_started(none, a3)
+    assert not ab.attack_started(attack_info([], 3), none)  # the opponent acted but cut no line
+    assert ab.attack_started(a3, None) and ab.attack_started(a3, {}) and ab.attack_started(a3, none)
+    assert not ab.attack_started(a2, a3) and not ab.attack_started(a1, a2)  # the same attack, one step less left
+    assert ab.attack_started(attack_info([1], 3), a1)  # a new attack on the same line right after the last one
+    assert ab.attack_started(attack_info([2], 2), a3) and ab.attack_started(attack_info([1, 2], 2), a3)
+    assert ab.attack_started(a3, a3)  # as many steps left as the step before: the attack began again
+
+
+TRACK1 = "l2rpn_neurips_2020_track1"
+
+
+def test_a_line_attack_on_track1_is_critical_at_its_first_step_only():
+    grid = make_env(TRACK1)
     try:
         obs = grid.reset(seed=10000, options={"time serie id": 0})
-        for _ in range(600):
+        assert obs.time_since_last_attack.size == 0  # no alerts on track 1: the observation cannot tell
+        previous, started, attacked = None, {}, set()
+        for step in range(1, 300):
             obs, _, done, info = grid.step(grid.action_space({}))
             assert not done
-            if info.get("opponent_attack_line") is not None and info.get("opponent_attack_duration", 0) > 0:
-                break
-        else:
-            pytest.fail("the opponent never attacked in 600 steps")
-        # only the attack can make this state critical: a low do-nothing risk and an unreachable threshold
-        assert ab.is_critical(obs, 0.1, critical_rho=10.0)
+            if ab.attack_started(info, previous):
+                # only the attack can make this state critical: a low do-nothing risk, an unreachable threshold
+                assert ab.is_critical(obs, 0.1, 10.0, True) and not ab.is_critical(obs, 0.1, 10.0, False)
+                started[step] = int(info["opponent_attack_duration"])
+            if info["opponent_attack_line"] is not None:
+                attacked.add(step)
+            previous = info
+        assert started, "the opponent never attacked in 300 steps"
+        # grid2op flags every step of an attack in info; only its first step starts it
+        for first, duration in started.items():
+            assert duration > 1 and set(range(first, first + duration)) <= attacked and first - 1 not in attacked
+            assert not set(started) & set(range(first + 1, first + duration))
+        assert attacked == set().union(*(range(f, f + d) for f, d in started.items()))
     finally:
         grid.close()
+
+
+def test_episode_simulates_the_state_an_attack_starts(monkeypatch):
+    """play_episode reads the attack from its own env.step infos: with a threshold no state reaches, its critical
+    states are exactly those where do-nothing ends the game and those where an attack starts."""
+    infos: list[dict] = []
+
+    def recording_env(name):
+        grid = make_env(name)
+        reset, step = grid.reset, grid.step
+
+        def logged_reset(*a, **k):
+            obs = reset(*a, **k)
+            infos.clear()  # grid2op's reset plays a step of its own
+            return obs
+
+        def logged_step(action):
+            result = step(action)
+            infos.append(result[3])
+            return result
+
+        grid.reset, grid.step = logged_reset, logged_step
+        return grid
+
+    monkeypatch.setattr(ab, "make_env", recording_env)
+    args = ab.BuildArgs(TRACK1, 1, 10000, budget=2, sub_cap=2, critical_rho=10.0, max_steps=160)
+    records = ab.play_episode((args, 0, None))
+    # infos[k] is the step that led to the state of step k + 1
+    starts = {k + 1 for k, info in enumerate(infos) if ab.attack_started(info, infos[k - 1] if k else None)}
+    assert starts & set(range(args.max_steps)), "no attack in the first steps of track 1's episode 0"
+    steps = {r["step"] for r in records}
+    assert steps == {r["step"] for r in records if r["dn_risk"] is None} | (starts & set(range(args.max_steps)))
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -451,20 +507,90 @@ def test_install_writes_config_and_manifest(builds):
     assert ActionTable(model / "actions.json", asp).meta["n_states"] == data["n_states"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="collect appends an episode's records to states.jsonl before it marks the episode done in "
-    "episodes_done.json: a build interrupted between the two writes plays that episode again on resume and "
-    "its states are counted twice",
-)
-def test_resume_after_an_interruption_between_the_two_writes(builds, tmp_path, monkeypatch):
+class Stop(Exception):
+    """A stop (Ctrl-C, a killed job) at a chosen write."""
+
+
+def test_resume_after_a_stop_between_the_two_writes_is_exact(builds, tmp_path, monkeypatch):
     work = tmp_path / "work"
-    work.mkdir()
-    (work / "states.jsonl").write_bytes(builds.first["states"])  # episode 0 written, not yet marked done
-    run_serial(monkeypatch, cli(work, 1))
-    assert json.loads((work / "actions.json").read_text())["meta"]["n_states"] == len(
-        records_of(builds.first["states"])
-    )
+    write_atomic = ab.write_atomic
+    marked: list[str] = []
+
+    def stop_before_marking_episode_1(path, text):
+        if path.name == "episodes_done.json":
+            marked.append(text)
+            if len(marked) == 2:
+                raise Stop
+        write_atomic(path, text)
+
+    monkeypatch.setattr(ab, "write_atomic", stop_before_marking_episode_1)
+    with pytest.raises(Stop):
+        run_serial(monkeypatch, cli(work, 2))
+    monkeypatch.setattr(ab, "write_atomic", write_atomic)
+    # episode 1's lines are written, it is not marked done; and the stop cut its last line short
+    assert json.loads((work / "episodes_done.json").read_text()) == [[0, None]]
+    assert {r["episode"] for r in records_of((work / "states.jsonl").read_bytes())} == {0, 1}
+    states = (work / "states.jsonl").read_bytes()
+    (work / "states.jsonl").write_bytes(states[: states.rindex(b"\n", 0, -1) + 20])
+
+    assert run_serial(monkeypatch, cli(work, 2)) == [(1, None)]  # episode 0 is kept, episode 1 played again
+    resumed = snapshot(work)
+    assert resumed["states"] == builds.fresh["states"] and resumed["actions"] == builds.fresh["actions"]
+    assert same_labels(resumed["labels"], builds.fresh["labels"]) and resumed["done"] == builds.fresh["done"]
+    n_states = json.loads(resumed["actions"])["meta"]["n_states"]
+    assert n_states == len(records_of(builds.fresh["states"]))
+    assert not list(work.glob("*.tmp"))
+
+
+def copy_folder(src: Path, dst: Path) -> Path:
+    dst.mkdir()
+    for path in src.iterdir():
+        (dst / path.name).write_bytes(path.read_bytes())
+    return dst
+
+
+def folder_bytes(folder: Path) -> dict[str, bytes]:
+    return {path.name: path.read_bytes() for path in sorted(folder.iterdir())}
+
+
+def test_build_json_records_the_settings(builds):
+    settings = {"env": CASE14, "seed": 10000, "budget": BUDGET, "sub_cap": 10, "critical_rho": CRITICAL_RHO}
+    expected = {**settings, "max_steps": MAX_STEPS, "collector_model": None}
+    assert builds.first["build"]["settings"] == builds.fresh["build"]["settings"] == expected
+    assert builds.extended["build"]["settings"] == expected  # --episodes grows, the settings stay
+
+
+def test_resume_refuses_other_settings_and_names_them(builds, tmp_path, capsys, monkeypatch):
+    work = copy_folder(builds.a, tmp_path / "work")
+    before = folder_bytes(work)
+    argv = cli(work, 2)
+    argv[argv.index("--seed") + 1], argv[argv.index("--budget") + 1] = "10001", str(BUDGET + 1)
+    SerialPool.played = []
+    monkeypatch.setattr(ab, "ProcessPoolExecutor", SerialPool)
+    assert ab.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "other settings" in err and "seed 10000 (now 10001)" in err and f"budget {BUDGET} (now {BUDGET + 1})" in err
+    assert "sub_cap" not in err and "episodes" not in err
+    assert SerialPool.played == [] and folder_bytes(work) == before  # refused before anything is played or written
+    # --episodes and the ranking's --keep are free: the same states, more of them or cut differently
+    assert run_serial(monkeypatch, cli(work, 2)[:-4] + ["--keep", "3", "--out", str(work)]) == []
+
+
+def test_resume_of_a_folder_without_recorded_settings(builds, tmp_path, capsys, monkeypatch):
+    """A folder built before build.json held the settings: they are read back from its command, if it has one."""
+    work = copy_folder(builds.a, tmp_path / "work")
+    build = json.loads((work / "build.json").read_text())
+    del build["settings"]
+    build["command"] = "python -m training.action_set " + " ".join(cli(tmp_path / "elsewhere", 1))
+    (work / "build.json").write_text(json.dumps(build))
+    assert ab.recorded_settings(work) == builds.first["build"]["settings"]
+    assert ab.main(cli(work, 2, "--max-steps", "7")) == 2
+    assert "max_steps 6 (now 7)" in capsys.readouterr().err
+    (work / "build.json").unlink()
+    assert ab.recorded_settings(work) is None
+    assert ab.main(cli(work, 2)) == 2
+    assert "no record of the settings" in capsys.readouterr().err
+    assert ab.resume_error(tmp_path / "new", build_args()) is None  # a folder with no states takes any settings
 
 
 def test_nothing_to_rank_is_an_error(tmp_path, capsys):

@@ -1,15 +1,17 @@
 """Build the SAS action-space table (paper section 4.2) by brute-force simulation at critical states.
 
 Play training scenarios (env seeds >= 10000). At every *critical* state — a line above ``--critical-rho``,
-do-nothing simulated to end the game, or a line attack in the last step — simulate the unitary topology actions
-of the substations nearest the most loaded lines first, widening ring by ring until the per-state budget is
-spent (substations with very many configurations are sampled). The collector then plays the best action found,
-so episodes go on and reach more critical states. Actions are ranked by how often they resolve a state
-(risk < 1 and better than do-nothing) and then by their total risk reduction; the best ``--keep`` form the table.
+do-nothing simulated to end the game, or a line attack that started at the last step — simulate the unitary
+topology actions of the substations nearest the most loaded lines first, widening ring by ring until the
+per-state budget is spent (substations with very many configurations are sampled). The collector then plays the
+best action found, so episodes go on and reach more critical states. Actions are ranked by how often they resolve
+a state (risk < 1 and better than do-nothing) and then by their total risk reduction; the best ``--keep`` form the
+table.
 
-Every state's results are appended to ``states.jsonl`` (resumable: finished episodes are skipped) and the
-final ``labels.npz`` holds features and per-action risks over the table: the imitation labels of
-``training/pretrain.py``.
+Every state's results are appended to ``states.jsonl`` and the final ``labels.npz`` holds features and per-action
+risks over the table: the imitation labels of ``training/pretrain.py``. Rerunning resumes: finished episodes are
+skipped, an unfinished one's lines are dropped and it is played again, and ``--episodes`` may grow; any other
+setting must be the one ``build.json`` recorded when the folder was started.
 
     python -m training.action_set --env l2rpn_neurips_2020_track1 --episodes 8 --keep 500 \\
         --out runs/table_track1 --install submission/models/l2rpn_neurips_2020_track1
@@ -18,8 +20,12 @@ final ``labels.npz`` holds features and per-action risks over the table: the imi
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
+import os
+import shlex
 import sys
 import time
 from collections import deque
@@ -100,10 +106,27 @@ def candidate_actions(env: Any, obs: Any, per_sub: list[list[Any]], args: BuildA
     return chosen
 
 
-def is_critical(obs: Any, dn_risk: float | None, critical_rho: float) -> bool:
-    attacked = getattr(obs, "time_since_last_attack", None)
-    just_attacked = attacked is not None and np.any(np.asarray(attacked) == 0)
-    return dn_risk is None or float(obs.rho.max()) >= critical_rho or bool(just_attacked)
+def attack_started(info: dict, previous: dict | None) -> bool:
+    """Whether the ``env.step`` that returned ``info`` started a line attack (``previous``: the step before's info).
+
+    grid2op re-applies an attack at each step of its duration: ``info["opponent_attack_line"]`` (a bool per line,
+    None when the opponent does not act) flags the attacked lines at every one of those steps, and
+    ``info["opponent_attack_duration"]`` counts the steps left, down by one a step. An attack goes on when the
+    step before attacked the same lines with one step more left; anything else starts one. (The observation's
+    ``time_since_last_attack`` would say the same, but grid2op fills it only for envs with alerts.)
+    """
+    lines = info.get("opponent_attack_line")
+    if lines is None or not np.any(lines):
+        return False
+    before = None if previous is None else previous.get("opponent_attack_line")
+    if before is None or not np.array_equal(lines, before):
+        return True
+    return int(info.get("opponent_attack_duration", 0)) != int(previous.get("opponent_attack_duration", 0)) - 1
+
+
+def is_critical(obs: Any, dn_risk: float | None, critical_rho: float, just_attacked: bool) -> bool:
+    """Critical: do-nothing simulated to end the game, max rho at the threshold, or an attack started this step."""
+    return dn_risk is None or float(obs.rho.max()) >= critical_rho or just_attacked
 
 
 def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
@@ -119,19 +142,20 @@ def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
     env.seed(seed)
     obs = env.reset()
     agent = load_agent(asp, Path(args.collector_model)) if args.collector_model else None
-    records, done, step = [], False, 0
+    records, done, step, info, previous = [], False, 0, {}, None
     do_nothing = asp({})
     while not done and (args.max_steps < 0 or step < args.max_steps):
         dn_risk = simulated_risk(obs, do_nothing)
         action = agent.act(obs, 0.0, False) if agent else greedy_reconnection(obs, asp, args.critical_rho)
-        if is_critical(obs, dn_risk, args.critical_rho):
+        if is_critical(obs, dn_risk, args.critical_rho, attack_started(info, previous)):
             record, best, best_risk = brute_force(env, obs, dn_risk, per_sub, args, rng)
             record.update(episode=episode, mix=mix, seed=seed, step=step, scenario=env.chronics_handler.get_name())
             records.append(record)
             played_risk = simulated_risk(obs, action) if agent else None
             if played_risk is None or best_risk < played_risk:
                 action = best
-        obs, _, done, _ = env.step(action)
+        previous = info
+        obs, _, done, info = env.step(action)
         step += 1
     return records
 
@@ -180,10 +204,37 @@ def rank_actions(records: list[dict], keep: int) -> list[tuple[str, int, float]]
 # ---------------------------------------------------------------------------------------------------------------
 # CLI: collect (resumable), rank, write the table, the labels, and optionally install into a model folder
 # ---------------------------------------------------------------------------------------------------------------
-def collect(args: BuildArgs, out: Path, workers: int) -> list[dict]:
-    """Play the episodes not yet in ``out/states.jsonl``; return every state record."""
+def write_atomic(path: Path, text: str) -> None:
+    """Write through a temporary file and ``os.replace``: a stop leaves the old file or the new, never half."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def episode_of(record: dict) -> tuple[int, str | None]:
+    return record["episode"], record["mix"]
+
+
+def finished_episodes(out: Path) -> set[tuple[int, str | None]]:
+    """The (episode, mix) marked done in ``out``, with only their lines left in ``out/states.jsonl``.
+
+    An episode's lines are appended before it is marked done, so the lines of an unmarked episode, and a last
+    line cut short, are what an interrupted call left behind: they are dropped and that episode is played again.
+    """
     states, done_file = out / "states.jsonl", out / "episodes_done.json"
-    finished = set(tuple(x) for x in json.loads(done_file.read_text())) if done_file.is_file() else set()
+    finished = {tuple(x) for x in json.loads(done_file.read_text())} if done_file.is_file() else set()
+    if states.is_file():
+        *lines, tail = states.read_text().split("\n")  # tail: "" or a line the stop cut short
+        kept = [line for line in lines if episode_of(json.loads(line)) in finished]
+        if len(kept) < len(lines) or tail:
+            write_atomic(states, "".join(line + "\n" for line in kept))
+    return finished
+
+
+def collect(args: BuildArgs, out: Path, workers: int) -> list[dict]:
+    """Play the episodes not yet done in ``out``; return every state record of the wanted episodes."""
+    states, done_file = out / "states.jsonl", out / "episodes_done.json"
+    finished = finished_episodes(out)
     env = make_env(args.env)
     mix_names = list(mixes(env))
     jobs = [(args, e, m) for m in mix_names for e in range(args.episodes) if (e, m) not in finished]
@@ -192,11 +243,11 @@ def collect(args: BuildArgs, out: Path, workers: int) -> list[dict]:
             with states.open("a") as f:
                 f.writelines(json.dumps(r) + "\n" for r in records)
             finished.add((episode, mix))
-            done_file.write_text(json.dumps(sorted(finished, key=str)))
+            write_atomic(done_file, json.dumps(sorted(finished, key=str)))
             bar.update(1)
     wanted = {(e, m) for m in mix_names for e in range(args.episodes)}
     lines = states.read_text().splitlines() if states.is_file() else []
-    return [r for r in map(json.loads, lines) if (r["episode"], r["mix"]) in wanted]
+    return [r for r in map(json.loads, lines) if episode_of(r) in wanted]
 
 
 def write_labels(path: Path, records: list[dict], keys: list[str]) -> None:
@@ -238,12 +289,54 @@ def read_build(out: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {"folder": str(out), "command": "unknown"}
 
 
-def record_build(out: Path, wall: float) -> dict:
-    """Add this call's wall time to ``out/build.json`` (calls that resume a folder add up) and return it."""
+def record_build(out: Path, wall: float, settings: dict) -> dict:
+    """Add this call's wall time to ``out/build.json`` (calls that resume a folder add up) and return it.
+
+    ``settings`` (``episode_settings``) are what the folder's states are built with: ``resume_error`` refuses a
+    call with others once there are states.
+    """
     previous = read_build(out).get("wall_seconds", 0.0)
-    build = {"folder": str(out), "command": command_line(), "wall_seconds": round(previous + wall, 1)}
-    (Path(out) / "build.json").write_text(json.dumps(build, indent=2) + "\n")
+    build = {
+        "folder": str(out),
+        "command": command_line(),
+        "wall_seconds": round(previous + wall, 1),
+        "settings": settings,
+    }
+    write_atomic(Path(out) / "build.json", json.dumps(build, indent=2) + "\n")
     return build
+
+
+def episode_settings(args: BuildArgs) -> dict:
+    """The settings that decide an episode's records: all but ``episodes``, which a resumed folder may extend."""
+    return {k: v for k, v in asdict(args).items() if k != "episodes"}
+
+
+def recorded_settings(out: Path) -> dict | None:
+    """The settings ``out`` was built with: build.json's, else parsed from its command (folders built before
+    build.json held them); None when neither says."""
+    build = read_build(out)
+    if "settings" in build or build["command"] == "unknown":
+        return build.get("settings")
+    argv = shlex.split(build["command"])
+    flags = next((i for i, a in enumerate(argv) if a.startswith("--")), len(argv))
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):  # argparse's complaint is not the user's error
+            return episode_settings(build_args(parse_args(argv[flags:])))
+    except (SystemExit, ValueError):
+        return None
+
+
+def resume_error(out: Path, args: BuildArgs) -> str | None:
+    """Why ``out`` cannot be resumed with ``args``; None when it can or holds no states yet."""
+    if not (out / "states.jsonl").is_file() and not (out / "episodes_done.json").is_file():
+        return None
+    recorded, wanted = recorded_settings(out), episode_settings(args)
+    if recorded is None:
+        return f"{out} holds states but no record of the settings that built them; use another --out"
+    changed = [f"{k} {recorded.get(k)!r} (now {v!r})" for k, v in wanted.items() if recorded.get(k) != v]
+    if not changed:
+        return None
+    return f"{out} was built with other settings: {', '.join(changed)}; rerun with those or use another --out"
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -266,23 +359,32 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def build_args(ns: argparse.Namespace) -> BuildArgs:
+    return BuildArgs(
+        ns.env,
+        ns.episodes,
+        check_training_seed(ns.seed),
+        ns.budget,
+        ns.sub_cap,
+        ns.critical_rho,
+        ns.max_steps,
+        str(ns.collector_model) if ns.collector_model else None,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ns = parse_args(argv)
     try:
-        args = BuildArgs(
-            ns.env,
-            ns.episodes,
-            check_training_seed(ns.seed),
-            ns.budget,
-            ns.sub_cap,
-            ns.critical_rho,
-            ns.max_steps,
-            str(ns.collector_model) if ns.collector_model else None,
-        )
+        args = build_args(ns)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    error = resume_error(ns.out, args)
+    if error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     ns.out.mkdir(parents=True, exist_ok=True)
+    record_build(ns.out, 0.0, episode_settings(args))  # the settings, before any state is written
     start = time.time()
     records = collect(args, ns.out, ns.workers)
     for folder in ns.merge:
@@ -299,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     save_table(ns.out / "actions.json", [json.loads(k) for k in keys], env.action_space, meta)
     write_labels(ns.out / "labels.npz", records, keys)
     wall = round(time.time() - start, 1)
-    build = record_build(ns.out, wall)
+    build = record_build(ns.out, wall, episode_settings(args))
     total = build["wall_seconds"]
     print(f"{len(records)} critical states, {len(keys)} actions kept, {wall} s (this call), {total} s in all")
     if ns.install:
