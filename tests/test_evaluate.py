@@ -64,13 +64,17 @@ def test_json_has_every_promised_field(shipped_run: dict) -> None:
         assert isinstance(e["score"], float) and -100.0 <= e["score"] <= 100.0
         assert isinstance(e["steps"], int) and 0 <= e["steps"] <= e["total_steps"] == 20
         assert isinstance(e["do_nothing_steps"], int) and 0 <= e["do_nothing_steps"] <= 20
-        assert e["simulate_per_step"] >= 0.0
+        assert e["simulate_per_step"] >= 0.0 and isinstance(e["n_simulate"], int)
         assert 0.0 <= e["act_p50_ms"] <= e["act_p99_ms"]
+        # the SAS agent counts its own fallbacks, exceptions and screened rows
+        assert isinstance(e["n_fallbacks"], int) and isinstance(e["n_exceptions"], int)
+        assert e["screened_per_step"] >= 0.0 and e["logs"] is None and "game_over" not in e
     summary = report["summary"]
     assert summary["mean_steps"] == pytest.approx(sum(e["steps"] for e in report["episodes"]) / 2)
     assert summary["do_nothing"]["simulate_per_step"] == 0.0
-    for key in ("mean_score", "mean_steps", "mean_do_nothing_steps"):
+    for key in ("mean_score", "mean_steps", "mean_do_nothing_steps", "mean_screened_per_step"):
         assert isinstance(summary[key], float)
+    assert summary["total_fallbacks"] == sum(e["n_fallbacks"] for e in report["episodes"])
 
 
 def test_plot_is_written(shipped_run: dict) -> None:
@@ -95,6 +99,8 @@ def test_zip_submission_and_more_seeds_than_scenarios(fake_zip: Path, tmp_path: 
     for e in episodes:
         assert e["score"] == pytest.approx(0.0) and e["steps"] == e["do_nothing_steps"] == 5
         assert e["simulate_per_step"] == 0.0
+        # grid2op's DoNothingAgent keeps no counters: reported as unknown, not as 0
+        assert e["n_fallbacks"] is e["n_exceptions"] is e["screened_per_step"] is None
     assert statistics_folders() == []
 
 
@@ -136,7 +142,7 @@ def test_help_explains_every_flag(capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(SystemExit):
         evaluate.main(["--help"])
     out = capsys.readouterr().out
-    for flag in ("--submission", "--env", "--mix", "--seeds", "--max-step", "--json", "--plot", "--k"):
+    for flag in ("--submission", "--env", "--mix", "--seeds", "--max-step", "--json", "--plot", "--logs", "--k"):
         assert flag in out
 
 
