@@ -86,6 +86,7 @@ def episode_stats(episode: dict, highres_calls: int) -> dict:
         "first_traceback": episode["first_traceback"],
         "act_p50_ms": float(np.percentile(ms, 50)) if len(ms) else 0.0,
         "act_p99_ms": float(np.percentile(ms, 99)) if len(ms) else 0.0,
+        "act_max_ms": float(np.max(ms)) if len(ms) else 0.0,
     }
 
 

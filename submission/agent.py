@@ -26,11 +26,22 @@ from grid2op.Agent import BaseAgent
 from . import redispatch, rules
 from .actions import ActionTable
 from .policy import MLPPolicy, TableOrderPolicy, top_k
-from .search import Budget, Evaluator, SearchResult, search
+from .search import (
+    Budget,
+    Candidate,
+    Contingencies,
+    Evaluator,
+    Screened,
+    SearchResult,
+    attack_probabilities,
+    confirm,
+    screen_candidates,
+    search,
+)
 
 logger = logging.getLogger(__name__)
 
-KINDS = ("do-nothing", "table", "reconnect", "revert", "redispatch", "fallback")
+KINDS = ("do-nothing", "table", "unitary", "reconnect", "revert", "redispatch", "fallback")
 
 
 def action_kind(label: str) -> str:
@@ -53,6 +64,8 @@ class SASAgent(BaseAgent):
         config: a validated config (``config.validate_config``: every key present, defaults filled in).
         simulate_limits: the environment's ``(MAX_SIMULATE_PER_STEP, MAX_SIMULATE_PER_EPISODE)``; negative or
             None means no limit.
+        screen: a :class:`submission.screen.Screen` over ``table`` when config ``"screen"`` is on and
+            lightsim2grid is usable; None: every candidate is simulated (the paper's search).
     """
 
     def __init__(
@@ -62,6 +75,7 @@ class SASAgent(BaseAgent):
         policy: TableOrderPolicy | MLPPolicy,
         config: dict,
         simulate_limits: tuple[int | None, int | None] = (None, None),
+        screen: Any = None,
     ) -> None:
         super().__init__(action_space)
         self.table, self.policy = table, policy
@@ -71,6 +85,15 @@ class SASAgent(BaseAgent):
         self.maintenance_horizon = int(config["maintenance_horizon"])
         self.widen_when_lost = bool(config["widen_when_lost"])
         self.redispatch = bool(config["redispatch"])
+        self.screen, self.n_confirm = screen, int(config["confirm"])
+        self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
+        self.attack_weight, self.loss_margin = float(config["attack_weight"]), float(config["loss_margin"])
+        names = [str(n) for n in action_space.name_line]
+        self.attack_lines = np.array([names.index(n) for n in config["attack_lines"]], dtype=np.int64)
+        norm = config["attack_rho_normalization"] or [1.0] * len(self.attack_lines)
+        self.attack_norm = np.asarray(norm, dtype=np.float64)
+        cap = int(config["lost_unitary_cap"])
+        self.unitary = rules.UnitaryTopologies(action_space, cap) if cap and screen is not None else None
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
         caps = [c for c in (config["max_simulate_per_step"], per_step) if c is not None]
         self.evaluate = Evaluator(Budget(min(caps) if caps else None, float(config["max_ms_per_step"])))
@@ -81,7 +104,8 @@ class SASAgent(BaseAgent):
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:
         """Start of an episode: clear the per-episode counters and records."""
-        self.n_steps = self.n_searches = self.n_fallbacks = self.n_screened = 0
+        self.n_steps = self.n_searches = self.n_fallbacks = self.n_screened = self.step_screened = 0
+        self._next_dispatch = None
         self.n_act_exceptions = 0
         self.act_traceback: str | None = None
         ev = self.evaluate
@@ -98,7 +122,7 @@ class SASAgent(BaseAgent):
 
     def act(self, observation: Any, reward: float, done: bool = False) -> Any:
         start = time.perf_counter()
-        calls_before = self.evaluate.n_simulate
+        calls_before, self.step_screened = self.evaluate.n_simulate, 0
         self.evaluate.start_step()
         try:
             action, label, after = self._decide(observation)
@@ -115,6 +139,8 @@ class SASAgent(BaseAgent):
     # -- the algorithm ------------------------------------------------------------------------------------------
     def _decide(self, obs: Any) -> tuple[Any, str, float | None]:
         """(action, label, its predicted risk) for one observation."""
+        if self.screen is not None:
+            return self._decide_screened(obs)
         asp = self.action_space
         self.evaluate.stress = rules.maintenance_stress(obs, asp, self.maintenance_horizon)
         dn_risk = self.evaluate(obs, self.do_nothing, "do-nothing")
@@ -153,6 +179,131 @@ class SASAgent(BaseAgent):
             found = redispatch.shift_generation(obs, asp, base, self.evaluate)
         return found
 
+    # -- the search with the screen: sources propose, the screen scores, simulate confirms, the agent picks -----
+    def _plan(self, obs: Any) -> Contingencies:
+        """The line losses to screen under: connected attack lines (weighted by the opponent's odds), then the
+        connected lines due for maintenance within the horizon."""
+        lines, odds = attack_probabilities(obs, self.attack_lines, self.attack_norm) if self.attack_weight else ([], [])
+        t = np.asarray(obs.time_next_maintenance)
+        due = np.flatnonzero((t > 0) & (t <= self.maintenance_horizon) & np.asarray(obs.line_status, dtype=bool))
+        due = [int(x) for x in due if int(x) not in lines]
+        return Contingencies([*lines, *due], np.asarray(odds, dtype=np.float64), len(lines), self.attack_weight)
+
+    def _screen(self, obs: Any, candidates: list[Candidate], plan: Contingencies) -> Screened:
+        screened, rows = screen_candidates(obs, self.screen, candidates, plan, self._next_dispatch)
+        self.n_screened += rows
+        self.step_screened += rows
+        return screened
+
+    def _decide_screened(self, obs: Any) -> tuple[Any, str, float | None]:
+        """Do-nothing is screened first; only a step the screen does not call safe pays for simulating it."""
+        asp, plan = self.action_space, self._plan(obs)
+        self._next_dispatch = None
+        if np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7):
+            # under redispatch the next step's setpoints are grid2op's to compute: one simulation tells them
+            dn_sim = self.evaluate(obs, self.do_nothing, "do-nothing")
+            last = self.evaluate.last_obs
+            self._next_dispatch = None if last is None else np.asarray(last.actual_dispatch, dtype=np.float64)
+        else:
+            dn_sim = None
+        dn = self._screen(obs, [Candidate("do-nothing", self.do_nothing)], plan)
+        maint = float(dn.maint[0]) if np.isfinite(dn.maint[0]) else 0.0
+        rho = np.asarray(obs.rho, dtype=np.float64)
+        # the screen calls the step quiet: its own loading and the forecast's, maintenance included, are low
+        quiet = bool(np.isfinite(dn.risk[0]) and np.all(np.isfinite(rho)) and rho.max(initial=0.0) < self.rho_threshold)
+        quiet = quiet and max(float(dn.risk[0] - dn.attack[0]), 0.0) < self.rho_threshold
+        if dn_sim is None and not quiet:
+            dn_sim = self.evaluate(obs, self.do_nothing, "do-nothing")
+        if dn_sim is not None or not quiet:
+            quiet = not rules.needs_action(obs, None if dn_sim is None else max(dn_sim, maint), self.rho_threshold)
+        reconnect = [Candidate(lb, a) for lb, a in rules.reconnections(obs, asp, self.maintenance_horizon)]
+        if quiet:
+            found, dn_risk = self._safe_step_screened(obs, reconnect, plan), None
+        else:
+            dn_risk = None if dn_sim is None else dn.confirmed(0, dn_sim)
+            found = self._act_on_risk_screened(obs, reconnect, plan, dn_risk)
+        if found:
+            return found.action, found.label, found.risk
+        return self.do_nothing, "do-nothing", dn_risk if dn_risk is not None else dn_sim
+
+    def _confirm(self, obs: Any, candidates: list, plan: Contingencies, baseline: float | None, first_k: int = 0):
+        if not candidates or self.evaluate.exhausted:
+            return None
+        screened = self._screen(obs, candidates, plan)
+        return confirm(obs, candidates, screened, self.evaluate, baseline, self.n_confirm, first_k, self.loss_margin)
+
+    def _safe_step_screened(self, obs: Any, reconnect: list, plan: Contingencies) -> SearchResult | None:
+        """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch: each screened,
+        the best confirmed, played only below the threshold (the revert threshold for the last two)."""
+        found = self._confirm(obs, reconnect, plan, self.rho_threshold, first_k=len(reconnect))
+        if found is None and float(np.nanmax(obs.rho)) < self.revert_rho:
+            reverts = [Candidate(label, action) for label, action in rules.reverts(obs, self.action_space)]
+            found = self._confirm(obs, reverts, plan, self.revert_rho, first_k=len(reverts))
+            if found is None and self.redispatch:
+                unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.action_space)]
+                found = self._confirm(obs, unwind, plan, self.revert_rho, first_k=len(unwind))
+        return found
+
+    def _act_on_risk_screened(
+        self, obs: Any, reconnect: list, plan: Contingencies, dn_risk: float | None
+    ) -> SearchResult | None:
+        """Reconnections and the policy's top-K screened, the best confirmed (the rows the screen cannot model
+        are simulated); while the best leaves max rho at ``widen_rho`` or above, the rest of the table the same
+        way (``widen_rho`` 0: the whole table at once; null: never); when lost, unitary topologies near the
+        overloaded lines; then generation shifts on top of the best."""
+        asp = self.action_space
+        self.n_searches += 1
+        ranking = top_k(self.policy.scores(obs), len(self.table))
+        table = []
+        for label, action in rules.table_candidates(obs, self.table, ranking, asp):
+            index = int(label.split(":", 1)[1])
+            table.append(Candidate(label, action, index if action is self.table[index] else None))
+        top = set(int(i) for i in ranking[: self.k])
+        first = reconnect + [c for c in table if int(c.label.split(":", 1)[1]) in top]
+        rest = [c for c in table if int(c.label.split(":", 1)[1]) not in top]
+        n_top = len(first)  # the rows the screen cannot model are simulated only among these
+        if self.widen_rho is not None and self.widen_rho <= 0:  # the whole table at once
+            first, rest = first + rest, []
+        found = self._confirm(obs, first, plan, dn_risk, first_k=n_top)
+        widen = self.widen_rho is not None and (found is None or found.risk >= self.widen_rho)
+        if rest and widen and not self.evaluate.exhausted:
+            # the action set leaves the grid loaded: the rest of the table (the paper's K = N)
+            found = self._confirm(obs, rest, plan, found.risk if found else dn_risk) or found
+        if self.unitary is not None and dn_risk is None and (found is None or found.risk >= 1.0):
+            over = np.flatnonzero(np.asarray(obs.rho) >= 1.0)
+            subs = rules.neighbourhood(obs, asp, over if over.size else np.array([int(np.argmax(obs.rho))]))
+            unitary = [Candidate(label, action) for label, action in self.unitary.candidates(obs, subs)]
+            found = self._confirm(obs, unitary, plan, found.risk if found else None) or found
+        if self.redispatch and (found is None or found.risk >= self.rho_threshold) and not self.evaluate.exhausted:
+            base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if dn_risk is None else dn_risk, 0)
+            found = self._shift_screened(obs, plan, base)
+        return found
+
+    def _shift_screened(self, obs: Any, plan: Contingencies, base: SearchResult) -> SearchResult | None:
+        """Every single shift on top of ``base`` screened and the best confirmed; then the best-screened disjoint
+        shifts combined (two, then three), screened and confirmed the same way. The lowest risk wins."""
+        shifts = list(redispatch.shifts(obs, self.action_space, base))
+        candidates = [Candidate(label, action) for label, action, _ in shifts]
+        if not candidates or self.evaluate.exhausted:
+            return base if math.isfinite(base.risk) else None
+        screened = self._screen(obs, candidates, plan)
+        # shifts the screen cannot model (a dispatch under way) are all simulated, as without the screen
+        n = len(candidates)
+        single = confirm(obs, candidates, screened, self.evaluate, base.risk, self.n_confirm, n, self.loss_margin)
+        best = single or base
+        ranked = np.where(np.isfinite(screened.risk), screened.risk, self._confirmed_risks(candidates))
+        combos = redispatch.combinations(shifts, ranked, base)
+        if combos:
+            combined = [Candidate(label, action) for label, action in combos]
+            found = self._confirm(obs, combined, plan, best.risk, first_k=len(combined))
+            best = found or best
+        return best if math.isfinite(best.risk) else None
+
+    def _confirmed_risks(self, candidates: list[Candidate]) -> np.ndarray:
+        """The risks this step's simulations gave ``candidates`` (inf where not simulated or dropped)."""
+        known = self.evaluate.step_risks
+        return np.array([known.get(c.label, math.inf) for c in candidates], dtype=np.float64)
+
     # -- fallbacks and records ----------------------------------------------------------------------------------
     def _record_exception(self) -> None:
         self.n_act_exceptions += 1
@@ -179,7 +330,7 @@ class SASAgent(BaseAgent):
             "label": label,
             "kind": action_kind(label),
             "n_simulate": self.evaluate.n_simulate - calls_before,
-            "n_screened": 0,
+            "n_screened": self.step_screened,
             "risk_before": before,
             "risk_after": None if after is None or not math.isfinite(after) else float(after),
             "act_ms": seconds * 1000.0,

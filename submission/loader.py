@@ -14,6 +14,7 @@ from .actions import ActionTable
 from .agent import SASAgent
 from .config import ModelError, validate_config
 from .policy import build_policy
+from .screen import Screen
 from .signature import grid_signature
 
 MODELS_DIR = "models"
@@ -93,7 +94,8 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     table = ActionTable(model_dir / config["table"], action_space)
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
-    return SASAgent(action_space, table, policy, config, limits)
+    screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
+    return SASAgent(action_space, table, policy, config, limits, screen)
 
 
 def make_agent(env: Any, this_directory_path: str | Path) -> SASAgent:

@@ -79,6 +79,28 @@ def shift_generation(obs: Any, action_space: Any, base: SearchResult, evaluate: 
     return best
 
 
+def combinations(shifts: list, screened: np.ndarray, base: SearchResult) -> list[tuple[str, Any]]:
+    """The best-screened disjoint shifts (no generator in two), combined: the best two, then the best three."""
+    order = [i for i in np.argsort(screened, kind="stable") if np.isfinite(screened[i])]
+    used: set[int] = set()
+    chosen = []
+    for i in order:
+        label, action, pair = shifts[int(i)]
+        if used & set(pair):
+            continue
+        used |= set(pair)
+        chosen.append((label, action))
+        if len(chosen) == MAX_COMBINED:
+            break
+    result, combined, labels = [], None, []
+    for label, action in chosen:
+        combined = action if combined is None else combined + action
+        labels.append(label if not labels else label.rsplit("+", 1)[1])
+        if len(labels) > 1:
+            result.append(("+".join(labels), combined))
+    return result
+
+
 def unwind(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
     """Move every generator's target dispatch back towards zero, as far as its ramp allows this step."""
     target = np.asarray(obs.target_dispatch, dtype=np.float64)

@@ -75,29 +75,69 @@ def reverts(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
     return result
 
 
-def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[str, Any]]:
-    """Table actions in ``indices`` order, pre-filtered before any simulation.
+def prefilter(obs: Any, sub: int, target: np.ndarray, where: slice) -> np.ndarray | None:
+    """What a bus assignment ``target`` on substation ``sub`` becomes before any simulation: None when the
+    substation is in cooldown or nothing would change; else ``target`` with the bus assignments of disconnected
+    elements stripped (a bus assignment would reconnect them as a side effect)."""
+    if np.asarray(obs.time_before_cooldown_sub)[sub] > 0:
+        return None
+    local = np.asarray(obs.topo_vect)[where]
+    connected, set_here = local > 0, target > 0
+    if np.array_equal(np.where(set_here & connected, target, local), local):
+        return None
+    return np.where(connected, target, 0) if np.any(set_here & ~connected) else target
 
-    Drops actions on a substation in cooldown and actions that would not change the topology; strips the bus
-    assignments of elements that are disconnected (a bus assignment would reconnect them as a side effect).
-    """
-    topo = np.asarray(obs.topo_vect)
-    cooldown = np.asarray(obs.time_before_cooldown_sub)
-    slices = table.sub_slices
+
+def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[str, Any]]:
+    """Table actions in ``indices`` order, pre-filtered before any simulation (see :func:`prefilter`)."""
     for index in indices:
         index = int(index)
         sub = int(table.sub_ids[index])
-        if cooldown[sub] > 0:
-            continue
         target = table.targets[index]
-        local = topo[slices[sub]]
-        connected = local > 0
-        set_here = target > 0
-        if np.array_equal(np.where(set_here & connected, target, local), local):
-            continue  # nothing would change
-        if np.any(set_here & ~connected):
-            stripped = np.where(connected, target, 0)
-            action = action_space({"set_bus": {"substations_id": [(sub, stripped)]}})
-        else:
-            action = table[index]
+        kept = prefilter(obs, sub, target, table.sub_slices[sub])
+        if kept is None:
+            continue
+        action = table[index] if kept is target else action_space({"set_bus": {"substations_id": [(sub, kept)]}})
         yield f"table:{index}", action
+
+
+def neighbourhood(obs: Any, action_space: Any, lines: np.ndarray) -> list[int]:
+    """The substations at both ends of ``lines`` and those one connected line away from them."""
+    ends = np.concatenate(
+        [np.asarray(action_space.line_or_to_subid)[lines], np.asarray(action_space.line_ex_to_subid)[lines]]
+    )
+    subs = set(int(s) for s in ends)
+    status = np.asarray(obs.line_status, dtype=bool)
+    origin, extremity = np.asarray(action_space.line_or_to_subid), np.asarray(action_space.line_ex_to_subid)
+    for a, b in zip(origin[status], extremity[status], strict=True):
+        if int(a) in subs or int(b) in subs:
+            subs.update((int(a), int(b)))
+    return sorted(subs)
+
+
+class UnitaryTopologies:
+    """Every unitary topology of a substation (grid2op's ``get_all_unitary_topologies_set``), built on first use
+    and kept; substations with more than ``cap`` configurations are sampled (the same ``cap`` every time)."""
+
+    def __init__(self, action_space: Any, cap: int) -> None:
+        self.space, self.cap, self.slices = action_space, int(cap), sub_slices(np.asarray(action_space.sub_info))
+        self._targets: dict[int, list[np.ndarray]] = {}
+
+    def targets(self, sub: int) -> list[np.ndarray]:
+        if sub not in self._targets:
+            space = self.space
+            every = space.get_all_unitary_topologies_set(space, sub_id=sub)
+            if len(every) > self.cap:
+                rng = np.random.default_rng(sub)
+                every = [every[i] for i in sorted(rng.choice(len(every), size=self.cap, replace=False))]
+            self._targets[sub] = [np.asarray(a.set_bus)[self.slices[sub]].astype(np.int64) for a in every]
+        return self._targets[sub]
+
+    def candidates(self, obs: Any, subs: list[int]) -> Iterator[tuple[str, Any]]:
+        """The unitary topologies of ``subs``, pre-filtered like table actions."""
+        for sub in subs:
+            for n, target in enumerate(self.targets(sub)):
+                kept = prefilter(obs, sub, target, self.slices[sub])
+                if kept is not None:
+                    action = self.space({"set_bus": {"substations_id": [(sub, kept)]}})
+                    yield f"unitary:{self.space.name_sub[sub]}:{n}", action

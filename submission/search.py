@@ -94,15 +94,20 @@ class Evaluator:
     best_risk: float = math.inf
     best_action: Any = None
     best_label: str = ""
+    last_obs: Any = None
+    step_risks: dict = field(default_factory=dict)
 
     def start_step(self, stress: Any = None) -> None:
         """Forget the previous step's best candidate, restart the step's budget, set this step's stress test."""
         self.stress, self.best_risk, self.best_action, self.exhausted = stress, math.inf, None, False
+        self.last_obs, self.step_risks = None, {}
         self.budget.start_step()
 
     def __call__(self, obs: Any, action: Any, label: str = "") -> float | None:
         """The candidate's risk, or None when it is dropped or the budget is spent (then ``exhausted`` is set)."""
         value = self._evaluate(obs, action)
+        if label and not self.exhausted:
+            self.step_risks[label] = math.inf if value is None else value
         if value is not None and value < self.best_risk:
             self.best_risk, self.best_action, self.best_label = value, action, label
         return value
@@ -126,6 +131,7 @@ class Evaluator:
 
     def _evaluate(self, obs: Any, action: Any) -> float | None:
         result = self.simulate(obs, action)
+        self.last_obs = None if result is None else result[0]
         if result is None or result[1] or rejected(result[2]):
             return None
         plain = risk(result[0])
@@ -180,3 +186,137 @@ def search(
 def simulated_risk(obs: Any, action: Any) -> float | None:
     """Risk after ``action`` by one unbudgeted ``obs.simulate``, or None when the candidate is dropped."""
     return Evaluator()(obs, action)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# screen -> confirm: the batched power flow ranks every candidate, obs.simulate judges the best few
+# ---------------------------------------------------------------------------------------------------------------
+#: a contingency that diverges or splits the grid counts as this loading
+LOST_CONTINGENCY_RHO = 3.0
+
+
+@dataclass
+class Candidate:
+    """One proposed action; ``table_index`` lets the screen reuse the table action's conversion."""
+
+    label: str
+    action: Any
+    table_index: int | None = None
+
+
+@dataclass
+class Contingencies:
+    """The line losses each candidate is screened under, and how the risk weighs them.
+
+    ``lines``: attack lines (connected) then lines due for maintenance; ``probability``: per attack line, how
+    likely the opponent is to pick it (sums to 1 over the attack lines); ``n_attack``: how many of ``lines`` are
+    attack lines; ``weight``: the risk adds ``weight`` times the expected overload (max rho above 1) after an
+    attack. A line due for maintenance is certain to go: its loss counts like the step's own loading.
+    """
+
+    lines: list[int] = field(default_factory=list)
+    probability: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    n_attack: int = 0
+    weight: float = 0.0
+
+
+def contingency_parts(contingency: np.ndarray, plan: Contingencies) -> tuple[np.ndarray, np.ndarray]:
+    """Per row: the worst max rho over the maintenance losses (0 without any), and the weighted expected attack
+    overload (``weight`` x sum over attack lines of probability x max(0, rho - 1)). Non-finite contingencies (the
+    loss diverges or splits the grid) count as :data:`LOST_CONTINGENCY_RHO`."""
+    cont = np.asarray(contingency, dtype=np.float64)
+    cont = np.where(np.isfinite(cont), cont, LOST_CONTINGENCY_RHO)
+    maint = cont[:, plan.n_attack :].max(axis=1) if cont.shape[1] > plan.n_attack else np.zeros(cont.shape[0])
+    attack = np.zeros(cont.shape[0])
+    if plan.n_attack and plan.weight:
+        overload = np.clip(cont[:, : plan.n_attack] - 1.0, 0.0, LOST_CONTINGENCY_RHO - 1.0)
+        attack = plan.weight * (overload @ plan.probability)
+    return maint, attack
+
+
+def combined_risk(own: Any, maint: Any, attack: Any) -> Any:
+    """The risk of SAS's search with contingencies: the worse of the step's own max rho and the loss of the lines
+    due for maintenance, plus the expected attack overload (see :func:`contingency_parts`). With neither, plain
+    max rho."""
+    return np.maximum(own, maint) + attack
+
+
+def attack_probabilities(obs: Any, lines: np.ndarray, normalization: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """The connected attack lines and the opponent's odds of picking each: rho / rho_normalization, normalised
+    (grid2op's ``WeightedRandomOpponent``); uniform when every weight is zero."""
+    status = np.asarray(obs.line_status, dtype=bool)[lines]
+    live = lines[status]
+    if live.size == 0:
+        return [], np.zeros(0)
+    weight = np.asarray(obs.rho, dtype=np.float64)[live] / normalization[status]
+    weight = np.where(np.isfinite(weight) & (weight > 0), weight, 0.0)
+    total = weight.sum()
+    return [int(x) for x in live], (weight / total if total > 0 else np.full(live.size, 1.0 / live.size))
+
+
+@dataclass
+class Screened:
+    """What the screen said of each candidate: combined risk (NaN: not modelled), losses (MW), and the two
+    contingency parts of :func:`contingency_parts`, kept to combine with the simulated max rho."""
+
+    risk: np.ndarray
+    losses: np.ndarray
+    maint: np.ndarray
+    attack: np.ndarray
+
+    def confirmed(self, i: int, simulated: float) -> float:
+        """Candidate ``i``'s risk once ``obs.simulate`` gave its own max rho."""
+        maint = self.maint[i] if np.isfinite(self.maint[i]) else 0.0
+        attack = self.attack[i] if np.isfinite(self.attack[i]) else 0.0
+        return float(combined_risk(simulated, maint, attack))
+
+
+def screen_candidates(
+    obs: Any, screen: Any, candidates: list[Candidate], plan: Contingencies, next_dispatch: np.ndarray | None = None
+) -> tuple[Screened, int]:
+    """One batched power flow of every candidate; (what it says per candidate, rows power-flowed).
+
+    ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a target dispatch is set (the screen needs
+    the next step's setpoints)."""
+    actions, index = [c.action for c in candidates], [c.table_index for c in candidates]
+    result = screen.score(obs, actions, index, plan.lines, next_dispatch=next_dispatch)
+    maint, attack = contingency_parts(result.contingency_risk, plan)
+    risk = np.where(result.supported, combined_risk(result.risk, maint, attack), np.nan)
+    return Screened(risk, np.asarray(result.losses, np.float64), maint, attack), int(result.n_rows)
+
+
+def confirm(
+    obs: Any,
+    candidates: list[Candidate],
+    screened: Screened,
+    evaluate: Evaluator,
+    baseline: float | None,
+    n_confirm: int,
+    first_k: int,
+    loss_margin: float = 0.0,
+) -> SearchResult | None:
+    """Simulate the ``n_confirm`` best-screened candidates (then the rows the screen could not model among the
+    first ``first_k``, in order); return the best confirmed one if it beats ``baseline``.
+
+    A confirmed candidate's risk is its simulated max rho combined with its screened contingencies. Among those
+    within ``loss_margin`` of the best, the one with the lowest screened losses wins.
+    """
+    risk = screened.risk
+    modelled = np.flatnonzero(np.isfinite(risk))
+    order = modelled[np.argsort(risk[modelled], kind="stable")][: max(0, n_confirm)]
+    unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(risk[i])]
+    picks: list[tuple[float, float, int]] = []
+    for i in [*order, *unmodelled]:
+        value = evaluate(obs, candidates[i].action, candidates[i].label)
+        if evaluate.exhausted:
+            break
+        if value is not None:
+            losses = screened.losses[i] if np.isfinite(screened.losses[i]) else math.inf
+            picks.append((screened.confirmed(i, value), losses, int(i)))
+    if not picks:
+        return None
+    best_risk = min(p[0] for p in picks)
+    value, _, i = min((p for p in picks if p[0] <= best_risk + loss_margin), key=lambda p: (p[1], p[0]))
+    if baseline is not None and value >= baseline:
+        return None
+    return SearchResult(candidates[i].action, candidates[i].label, value, len(candidates))

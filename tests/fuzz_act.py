@@ -40,6 +40,8 @@ CONFIGS = {
     "shipped": {},
     "eager": {"rho_threshold": 0.0},
     "eager+redispatch": {"rho_threshold": 0.0, "redispatch": True, "widen_when_lost": True, "k": 5},
+    "screened": {"rho_threshold": 0.0, "screen": True, "redispatch": True, "lost_unitary_cap": 50},
+    "shipped+screen": {"screen": True},
 }
 
 

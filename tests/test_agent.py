@@ -7,8 +7,8 @@ import pytest
 from helpers import MODELS, SUBMISSION, env
 
 from submission import make_agent
-from submission.loader import load_agent
 from submission.config import ModelError
+from submission.loader import load_agent
 from submission.redispatch import shifts as redispatch_shifts
 from submission.redispatch import unwind as redispatch_unwind
 from submission.rules import reverts, table_candidates

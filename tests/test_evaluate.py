@@ -65,7 +65,7 @@ def test_json_has_every_promised_field(shipped_run: dict) -> None:
         assert isinstance(e["steps"], int) and 0 <= e["steps"] <= e["total_steps"] == 20
         assert isinstance(e["do_nothing_steps"], int) and 0 <= e["do_nothing_steps"] <= 20
         assert e["simulate_per_step"] >= 0.0 and isinstance(e["n_simulate"], int)
-        assert 0.0 <= e["act_p50_ms"] <= e["act_p99_ms"]
+        assert 0.0 <= e["act_p50_ms"] <= e["act_p99_ms"] <= e["act_max_ms"]
         # the SAS agent counts its own fallbacks, exceptions and screened rows
         assert isinstance(e["n_fallbacks"], int) and isinstance(e["n_exceptions"], int)
         assert e["screened_per_step"] >= 0.0 and e["logs"] is None and "game_over" not in e

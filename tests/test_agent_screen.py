@@ -1,0 +1,137 @@
+"""The agent's screen -> confirm search: fewer simulations, same safety; without lightsim2grid it simulates alone."""
+
+import builtins
+import logging
+
+import numpy as np
+import pytest
+from helpers import MODELS, env
+
+from submission import screen as screen_module
+from submission.loader import load_agent
+from submission.rules import table_candidates
+from submission.screen import ScreenResult
+
+CASE14 = "l2rpn_case14_sandbox"
+
+
+def play(agent, e, seed, steps, scenario=0):
+    e.set_id(scenario)
+    obs = e.reset(seed=seed)
+    agent.reset(obs)
+    infos = []
+    for _ in range(steps):
+        obs, _, done, info = e.step(agent.act(obs, 0.0, False))
+        infos.append(info)
+        if done:
+            break
+    return infos
+
+
+def test_screened_agent_plays_legal_steps_with_few_simulations():
+    e = env(CASE14)
+    eager = {"rho_threshold": 0.5}
+    plain = load_agent(e.action_space, MODELS / CASE14, eager, parameters=e.parameters)
+    screened = load_agent(e.action_space, MODELS / CASE14, {**eager, "screen": True}, parameters=e.parameters)
+    assert plain.screen is None and screened.screen is not None
+    plain_infos, screened_infos = play(plain, e, 1, 60), play(screened, e, 1, 60)
+    assert len(screened_infos) == len(plain_infos) == 60
+    assert not any(i["is_illegal"] or i["is_ambiguous"] for i in screened_infos)
+    assert screened.n_searches == plain.n_searches == 60
+    assert screened.n_simulate < plain.n_simulate / 5 and screened.n_screened > 10 * 60
+    assert screened.n_fallbacks == screened.n_exceptions == 0
+    records = screened.step_records
+    assert sum(r["n_screened"] for r in records) == screened.n_screened
+    assert sum(r["n_simulate"] for r in records) == screened.n_simulate
+
+
+def test_quiet_steps_cost_no_simulation():
+    e = env(CASE14)
+    agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 5.0, "revert_rho": 0.0})
+    play(agent, e, 0, 20)
+    assert agent.n_searches == 0 and agent.n_simulate == 0 and agent.n_screened >= 20
+
+
+def test_without_lightsim2grid_the_agent_simulates_alone(monkeypatch, caplog):
+    real_import = builtins.__import__
+
+    def no_lightsim(name, *args, **kwargs):
+        if name.startswith("lightsim2grid"):
+            raise ImportError("no lightsim2grid here")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_lightsim)
+    monkeypatch.setattr(screen_module, "_warned", set())
+    e = env(CASE14)
+    with caplog.at_level(logging.WARNING):
+        agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 0.5})
+    assert agent.screen is None and "lightsim2grid cannot be imported" in caplog.text
+    infos = play(agent, e, 1, 10)
+    assert len(infos) == 10 and agent.n_screened == 0 and agent.n_simulate > 10 * 3
+
+
+def test_rows_the_screen_cannot_model_go_to_simulate(monkeypatch):
+    e = env(CASE14)
+    agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 0.0, "k": 4})
+
+    def nothing_modelled(obs, actions, table_index=None, contingencies=(), next_dispatch=None):
+        return ScreenResult.unsupported(len(actions), len(contingencies))
+
+    monkeypatch.setattr(agent.screen, "score", nothing_modelled)
+    e.set_id(0)
+    obs = e.reset(seed=0)
+    agent.reset(obs)
+    top = agent.policy.scores(obs).argsort(kind="stable")[::-1][:4]
+    kept = list(table_candidates(obs, agent.table, top, e.action_space))
+    agent.act(obs, 0.0, False)
+    # do-nothing, then the policy's top 4 table actions that change something (no line is out), in order
+    assert 0 < len(kept) and agent.n_simulate == 1 + len(kept) and agent.n_fallbacks == 0
+
+
+@pytest.mark.parametrize("confirm", [1, 3])
+def test_confirm_bounds_the_simulations_of_a_search(confirm):
+    e = env(CASE14)
+    agent = load_agent(
+        e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 0.0, "confirm": confirm, "k": 0}
+    )
+    e.set_id(0)
+    obs = e.reset(seed=0)
+    agent.reset(obs)
+    agent.act(obs, 0.0, False)
+    assert agent.n_simulate <= 1 + confirm and agent.n_screened > len(agent.table) / 2
+    assert np.isfinite(agent.step_records[-1]["risk_before"])
+
+
+def test_combinations_join_the_best_disjoint_shifts():
+    from types import SimpleNamespace
+
+    from submission.redispatch import combinations
+
+    class Act(str):
+        def __add__(self, other):
+            return Act(f"{self}&{other}")
+
+    shifts = [(f"base+shift:{p}", Act(p), pair) for p, pair in [("ab", (0, 1)), ("ac", (0, 2)), ("cd", (2, 3)),
+                                                                    ("ef", (4, 5)), ("gh", (6, 7))]]  # fmt: skip
+    screened = np.array([0.9, 0.8, 0.85, np.nan, 0.95])  # best: ac, then cd (shares 2: skipped), ab (shares 0), gh
+    combos = combinations(shifts, screened, SimpleNamespace(label="base"))
+    assert [label for label, _ in combos] == ["base+shift:ac+shift:gh"]
+    screened = np.array([0.9, 0.8, 0.7, 0.6, 0.95])  # ef, cd, ab (disjoint), then stop at three
+    combos = combinations(shifts, screened, SimpleNamespace(label="base"))
+    assert [a for _, a in combos] == ["ef&cd", "ef&cd&ab"]
+
+
+def test_unitary_topologies_near_an_overloaded_line_are_prefiltered():
+    from submission.rules import UnitaryTopologies, neighbourhood
+
+    e = env(CASE14)
+    obs = e.reset(seed=0)
+    line = 0
+    subs = neighbourhood(obs, e.action_space, np.array([line]))
+    ends = {int(e.line_or_to_subid[line]), int(e.line_ex_to_subid[line])}
+    assert ends <= set(subs) and len(subs) > len(ends)
+    unitary = UnitaryTopologies(e.action_space, cap=10)
+    labels = [label for label, _ in unitary.candidates(obs, sorted(ends))]
+    assert 0 < len(labels) <= 20 and len(set(labels)) == len(labels)
+    obs.time_before_cooldown_sub[sorted(ends)] = 1
+    assert list(unitary.candidates(obs, sorted(ends))) == []
