@@ -1,7 +1,7 @@
 """Rollout speed of the ES workers (training/workers.py): env steps per second, and the speed-up of more workers.
 
-Plays a few ES generations (mirrored pairs of the shipped agent with a fresh policy network, training seeds) with
-each worker count, on the same episode specs, and reports medians over generations:
+Plays a few ES generations (mirrored pairs of the shipped agent, its config.json as it ships, with a fresh policy
+network, training seeds) with each worker count, on the same episode specs, and reports medians over generations:
 
 - ``in_rollout_steps_per_s_per_worker``: env steps per second *inside* one worker's episodes (agent + env);
 - ``throughput_steps_per_s``: all env steps of a generation over its wall time, as the learner sees it;
@@ -41,7 +41,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--generations", type=int, default=3, help="generations per worker count (default: 3)")
     p.add_argument("--pairs", type=int, default=4, help="mirrored pairs per generation (default: 4)")
     p.add_argument("--episode-steps", type=int, default=100, help="max steps per episode (default: 100)")
-    p.add_argument("--train-k", type=int, default=10, help="K of the agent during rollouts (default: 10)")
+    p.add_argument("--train-k", type=int, default=None, help="override the config's K (default: as shipped)")
     p.add_argument("--hidden", type=int, nargs=3, default=[64, 64, 64], help="hidden widths (default: 64 64 64)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     return p.parse_args(argv)
@@ -98,14 +98,15 @@ def main(argv: list[str] | None = None) -> None:
     ]
     os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
     ray.init(num_cpus=max(args.workers), include_dashboard=False, log_to_driver=False)
-    kwargs = dict(env_name=args.env, model_dir=str(model_dir), template=tpl, train_k=args.train_k)
-    kwargs.update(noise_size=noise.size, noise_seed=noise.seed)
+    overrides = {} if args.train_k is None else {"k": args.train_k}
+    kwargs = dict(env_name=args.env, model_dir=str(model_dir), template=tpl, overrides=overrides)
     rows = {}
     for n in tqdm(args.workers, desc="worker counts"):
-        pool = RayPool(n, **kwargs)
-        pool.speed()  # wait until every actor has built its env
+        pool = RayPool(n, noise, **kwargs)
+        k = pool.info()[0]["config"].get("k")  # also waits until every actor has built its env
         rows[n] = measure(pool, theta, generations, noise)
         pool.close()
+    args.k = "N (whole table)" if k is None else k
     ray.shutdown()
     base = rows[args.workers[0]]["throughput_steps_per_s"]
     for row in rows.values():
@@ -115,11 +116,12 @@ def main(argv: list[str] | None = None) -> None:
 
 def report(args: argparse.Namespace, rows: dict[int, dict[str, float]], load: float) -> None:
     if args.json:
-        print(json.dumps({"env": args.env, "cpus": os.cpu_count(), "load_before": load, "results": rows}, indent=2))
+        summary = {"env": args.env, "k": args.k, "cpus": os.cpu_count(), "load_before": load, "results": rows}
+        print(json.dumps(summary, indent=2))
         return
     print(
         f"\n{args.env}: {args.generations} generations x {args.pairs} pairs x <= {args.episode_steps} steps, "
-        f"K={args.train_k}, {os.cpu_count()} CPUs (1-min load before: {load:.2f}); medians over generations"
+        f"K={args.k}, {os.cpu_count()} CPUs (1-min load before: {load:.2f}); medians over generations"
     )
     print(f"{'workers':>7}  {'steps/s per worker (in rollouts)':>32}  {'throughput steps/s':>18}  {'speed-up':>8}")
     for n, r in rows.items():

@@ -47,6 +47,18 @@ def test_noise_table_is_seeded():
     assert a.noise.dtype == np.float32
 
 
+def test_wrap_uses_the_array_without_copying_it():
+    built = SharedNoiseTable(100, 3)
+    frozen = built.noise.copy()
+    frozen.flags.writeable = False  # as an array from Ray's object store arrives
+    table = SharedNoiseTable.wrap(frozen, 3)
+    assert table.noise is frozen and table.size == 100 and table.seed == 3
+    np.testing.assert_array_equal(table.get(10, 5), built.get(10, 5))
+    for bad in (np.zeros(4, np.float64), np.zeros((2, 2), np.float32), np.zeros(0, np.float32)):
+        with pytest.raises(ValueError, match="1-D float32"):
+            SharedNoiseTable.wrap(bad, 0)
+
+
 def test_noise_get_is_a_view_of_the_right_slice():
     table = SharedNoiseTable(100, 0)
     eps = table.get(10, 7)

@@ -1,7 +1,8 @@
 """End-to-end tests of the ES learner (training/train.py) and its rollout workers on l2rpn_case14_sandbox.
 
 Tiny settings throughout (2 pairs, 30-step episodes, 8-wide layers). The copied model folder lowers the
-agent's ``rho_threshold`` so it searches on most steps: the policy then changes the returns and θ really moves.
+agent's ``rho_threshold`` so it searches on most steps (the policy then changes the returns and θ really moves) and
+ships K = 3, which the rollouts play as shipped (no ``--train-k``). The Ray tests are in test_train_ray.py.
 """
 
 import csv
@@ -15,24 +16,30 @@ from helpers import MODELS, env
 from submission.features import extract
 from submission.loader import load_agent, read_config
 from submission.policy import load_params
+from training import artifacts
 from training import train as tr
-from training.artifacts import LOG_FIELDS
+from training.artifacts import LOG_FIELDS, load_checkpoint
+from training.es import SharedNoiseTable
 from training.model import PolicyNet, params_to_flat
-from training.workers import EpisodeSpec, RolloutWorker, chunks, loss_fraction
+from training.workers import EpisodeSpec, RolloutWorker, loss_fraction
 
 GRID = "l2rpn_case14_sandbox"
-TINY = ["--env", GRID, "--pairs", "2", "--episode-steps", "30", "--hidden", "8", "8", "8", "--train-k", "3"]
+TINY = ["--env", GRID, "--pairs", "2", "--episode-steps", "30", "--hidden", "8", "8", "8"]
 TINY += ["--noise-size", "100000", "--validate-every", "1", "--validation-episodes", "2", "--norm-steps", "60"]
 
 
-def model_copy(root):
-    """The repo's case14 model folder, copied, with a low rho threshold so the policy matters."""
-    dst = root / "model"
+def model_copy(root, name="model", **changes):
+    """The repo's case14 model folder, copied, with a low rho threshold so the policy matters, and K = 3."""
+    dst = root / name
     shutil.copytree(MODELS / GRID, dst)
     config = json.loads((dst / "config.json").read_text())
-    config["rho_threshold"] = 0.3
+    config.update({"rho_threshold": 0.3, "k": 3, **changes})
     (dst / "config.json").write_text(json.dumps(config))
     return dst
+
+
+def meta(out):
+    return load_checkpoint(out)[1]
 
 
 def run_cli(root, name, *extra):
@@ -42,8 +49,7 @@ def run_cli(root, name, *extra):
 
 
 def theta(out):
-    with np.load(out / "checkpoint.npz", allow_pickle=False) as data:
-        return data["theta"].copy()
+    return load_checkpoint(out)[0]["theta"]
 
 
 def log_rows(out):
@@ -53,9 +59,10 @@ def log_rows(out):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """One uninterrupted 2-iteration in-process run, shared by the tests below."""
+    """One uninterrupted 2-iteration in-process run, shared by the tests below (model0: the folder before export)."""
     root = tmp_path_factory.mktemp("train")
     model_copy(root)
+    model_copy(root, "model0")
     run_cli(root, "full", "--iterations", "2")
     return root
 
@@ -72,10 +79,12 @@ def test_help_explains_every_flag(capsys):
 
 def test_two_iterations_in_process_write_checkpoint_log_and_plot(runs):
     out = runs / "full"
-    assert {"checkpoint.npz", "checkpoint.json", "log.csv", "training_curve.png"} <= {p.name for p in out.iterdir()}
-    meta = json.loads((out / "checkpoint.json").read_text())
-    assert meta["iteration"] == 2 and meta["episodes"] == 8
-    json.dumps(meta["rng_state"])  # JSON-able generator state
+    assert {p.name for p in out.iterdir()} == {"checkpoint.npz", "log.csv", "training_curve.png"}  # one checkpoint
+    with np.load(out / "checkpoint.npz", allow_pickle=False) as ck:
+        assert int(ck["iteration"]) == 2  # stamped
+    info = meta(out)
+    assert info["iteration"] == 2 and info["episodes"] == 8
+    assert info["rollout_config"] == json.loads((runs / "model0" / "config.json").read_text())
     rows = log_rows(out)
     assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
     assert list(rows[0]) == LOG_FIELDS
@@ -86,37 +95,79 @@ def test_two_iterations_in_process_write_checkpoint_log_and_plot(runs):
         assert not np.array_equal(ck["theta"], params_to_flat({k[9:]: ck[k] for k in ck.files if k[:9] == "template_"}))
 
 
-def test_export_writes_loadable_learned_policy(runs):
+def test_export_ships_the_config_the_rollouts_played(runs):
     model = runs / "model"
     config = read_config(model)
-    assert config["policy"] == "learned" and config["k"] == 20 and config["hidden"] == [8, 8, 8]
+    shipped = json.loads((runs / "model0" / "config.json").read_text())
+    assert config == {**shipped, "policy": "learned", "weights": "weights.npz", "hidden": [8, 8, 8]}
     agent = load_agent(env(GRID).action_space, model)
-    assert type(agent.policy).__name__ == "MLPPolicy" and agent.k == 20
+    assert type(agent.policy).__name__ == "MLPPolicy" and agent.k == 3
     obs = env(GRID).reset(seed=0)
     _, _, _, info = env(GRID).step(agent.act(obs, 0.0, False))
     assert not info["is_illegal"] and not info["is_ambiguous"]
     manifest = json.loads((model / "MANIFEST.json").read_text())
-    assert manifest["training"]["data"]["iterations"] == 2
+    data = manifest["training"]["data"]
+    assert data["iterations"] == 2 and data["rollout_overrides"] == {}
+    assert data["rollout_config"] == {k: v for k, v in shipped.items() if k != "policy"}
     assert set(manifest["training"]["files"]) == {"weights.npz", "config.json"}
     assert "action_table" in manifest  # earlier stages are kept
-    best = json.loads((runs / "full" / "checkpoint.json").read_text())["best_iteration"]
-    with np.load(runs / "full" / "checkpoint.npz") as ck:  # the exported θ is the best validated one
-        assert np.array_equal(params_to_flat(load_params(model / "weights.npz")), ck["best_theta"])
-    assert best in (0, 1, 2)
+    arrays, info = load_checkpoint(runs / "full")  # the exported θ is the best validated one
+    assert np.array_equal(params_to_flat(load_params(model / "weights.npz")), arrays["best_theta"])
+    assert info["best_iteration"] in (0, 1, 2)
 
 
 def test_resume_is_bit_identical(runs):
     out = run_cli(runs, "resumed", "--iterations", "1")
-    assert json.loads((out / "checkpoint.json").read_text())["iteration"] == 1
+    assert meta(out)["iteration"] == 1
     run_cli(runs, "resumed", "--iterations", "2", "--resume")
     assert np.array_equal(theta(out), theta(runs / "full"))
     assert [r["mean_fitness"] for r in log_rows(out)] == [r["mean_fitness"] for r in log_rows(runs / "full")]
 
 
-def test_ray_workers_give_the_same_theta(runs):
-    out = run_cli(runs, "ray", "--iterations", "2", "--workers", "2")
+class Killed(Exception):
+    pass
+
+
+def test_a_kill_before_the_checkpoint_is_published_resumes_bit_identically(runs, monkeypatch):
+    publish, calls = artifacts._publish, []
+
+    def killed_at_iteration_2(tmp, path):  # the checkpoint of iteration 2 is written, then the process "dies"
+        calls.append(path.name)
+        if calls.count("checkpoint.npz") == 3:  # iterations 0, 1, 2
+            raise Killed(path)
+        publish(tmp, path)
+
+    monkeypatch.setattr(artifacts, "_publish", killed_at_iteration_2)
+    with pytest.raises(Killed):
+        run_cli(runs, "killed", "--iterations", "2")
+    monkeypatch.undo()
+    out = runs / "killed"
+    assert meta(out)["iteration"] == 1 and (out / "checkpoint.tmp.npz").is_file()
+    assert [r["iteration"] for r in log_rows(out)] == ["0", "1", "2"]  # the log row of 2 got out, the checkpoint not
+    run_cli(runs, "killed", "--iterations", "2", "--resume")
     assert np.array_equal(theta(out), theta(runs / "full"))
-    assert len(log_rows(out)) == 3
+    assert meta(out)["rng_state"] == meta(runs / "full")["rng_state"]
+    assert [r["mean_fitness"] for r in log_rows(out)] == [r["mean_fitness"] for r in log_rows(runs / "full")]
+
+
+def test_resume_refuses_other_flags_naming_them(runs):
+    with pytest.raises(ValueError) as err:
+        run_cli(runs, "full", "--iterations", "3", "--resume", "--seed", "10001", "--sigma", "0.05", "--train-k", "4")
+    text = str(err.value)
+    for part in ("--seed 10000 in the checkpoint, 10001 now", "--sigma 0.02", "0.05", "--train-k None", "4 now"):
+        assert part in text
+    assert "--pairs" not in text and "--iterations" not in text
+    assert meta(runs / "full")["iteration"] == 2  # nothing was run
+
+
+def test_resume_refuses_another_model_config_naming_the_keys(runs, tmp_path):
+    model = model_copy(tmp_path, rho_threshold=0.5, redispatch=True)
+    out = runs / "full"
+    with pytest.raises(ValueError, match=r"'redispatch' False in the checkpoint's rollouts, True now.*'rho_threshold'"):
+        tr.main([*TINY, "--model-dir", str(model), "--out", str(out), "--iterations", "3", "--resume"])
+    with pytest.raises(ValueError, match="older two-file checkpoint"):
+        np.savez(tmp_path / "checkpoint.npz", theta=np.zeros(3, np.float32))
+        load_checkpoint(tmp_path)
 
 
 def test_train_entry_point_from_init_weights(runs, tmp_path):
@@ -126,8 +177,12 @@ def test_train_entry_point_from_init_weights(runs, tmp_path):
     kwargs = dict(pairs=1, episode_steps=10, noise_size=100000, validation_episodes=1, train_k=2)
     summary = tr.train(env(GRID), "t", 1, str(tmp_path / "model"), str(init), out=str(tmp_path / "run"), **kwargs)
     assert summary["iterations"] == 1 and summary["n_params"] == int(theta(tmp_path / "run").size)
-    with np.load(init) as a, np.load(tmp_path / "run" / "checkpoint.npz") as b:
-        assert np.array_equal(a["mean"], b["template_mean"])
+    with np.load(init) as a:
+        assert np.array_equal(a["mean"], load_checkpoint(tmp_path / "run")[0]["template_mean"])
+    # --train-k is an explicit override: the rollouts played K = 2, so K = 2 ships, and MANIFEST.json says why
+    assert read_config(tmp_path / "model")["k"] == 2
+    data = json.loads((tmp_path / "model" / "MANIFEST.json").read_text())["training"]["data"]
+    assert data["rollout_overrides"] == {"k": 2} and data["rollout_config"]["k"] == 2
 
 
 def test_refusals(runs, tmp_path):
@@ -145,15 +200,15 @@ def test_worker_mirrored_pair_at_zero_sigma_equals_validation(tmp_path):
     model = model_copy(tmp_path)
     n_features = extract(env(GRID).reset(seed=0), read_config(model)["features"]).size
     net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, model).table), (8, 8, 8))
-    worker = RolloutWorker(GRID, model, net.to_params(), 3, 10000, 1)
+    worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1))
     spec = EpisodeSpec(1, 10001, 40, 20)
-    ((index, r_pos, r_neg, steps),) = worker.evaluate(net.get_flat(), [7], 0.0, [spec])
+    index, r_pos, r_neg, steps = worker.evaluate_pair(net.get_flat(), 7, 0.0, spec)
     assert index == 7 and r_pos == r_neg and steps == 40
-    assert worker.validate(net.get_flat(), [spec]) == (r_pos, 20)
+    assert worker.evaluate_theta(net.get_flat(), spec) == (r_pos, 20)
     assert worker.speed()["env_steps"] == 60 and worker.speed()["rollout_s"] > 0
 
 
-def test_loss_fraction_and_chunks():
+def test_loss_fraction():
     class Obs:
         gen_p = np.array([60.0, 42.0])
         load_p = np.array([50.0, 50.0])
@@ -161,8 +216,6 @@ def test_loss_fraction_and_chunks():
     assert loss_fraction(Obs) == pytest.approx(0.02)
     Obs.load_p = np.zeros(2)
     assert loss_fraction(Obs) == 0.0
-    assert chunks(5, 2) == [slice(0, 2), slice(2, 5)]
-    assert chunks(1, 3) == [slice(0, 1)]
 
 
 def test_draw_specs_respect_seed_ranges():
@@ -173,12 +226,15 @@ def test_draw_specs_respect_seed_ranges():
     assert [s.seed for s in val] == [50000, 50001, 50002, 50003] and val == tr.validation_specs({None: (3, 575)}, 4, 30)
 
 
-def test_worker_trains_the_topology_search_only(tmp_path):
-    model = model_copy(tmp_path)
-    config = json.loads((model / "config.json").read_text())
-    config.update({"redispatch": True, "widen_when_lost": True})
-    (model / "config.json").write_text(json.dumps(config))
+@pytest.mark.parametrize("overrides", [None, {"k": 5}])
+def test_worker_plays_the_config_as_it_ships(tmp_path, overrides):
+    model = model_copy(tmp_path, redispatch=True, widen_when_lost=True, screen=True, confirm=2)
     n_features = extract(env(GRID).reset(seed=0), read_config(model)["features"]).size
     net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, model).table), (8, 8, 8))
-    agent = RolloutWorker(GRID, model, net.to_params(), 3, 10000, 1).agent
-    assert not (agent.redispatch or agent.widen_when_lost)
+    worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1), overrides=overrides)
+    agent = worker.agent
+    assert agent.redispatch and agent.widen_when_lost and agent.screen is not None and agent.n_confirm == 2
+    assert agent.k == (overrides or {"k": 3})["k"] and agent.policy is worker.policy
+    assert worker.info()["config"] == {**read_config(model), **(overrides or {})}
+    assert not worker.info()["noise_mapped"]  # in-process: the learner's own table, not a copy
+    assert worker.evaluate_theta(net.get_flat(), EpisodeSpec(0, 10002, 0, 10))[1] == 10

@@ -1,6 +1,11 @@
-"""What an ES run writes: checkpoints (no pickle), the CSV log, the training curve, and the export into a model folder.
+"""What an ES run writes: its checkpoint, the CSV log, the training curve, and the export into a model folder.
 
 Split from ``training/train.py`` so that the learner loop reads on its own; see that module for the algorithm.
+
+The checkpoint is one ``checkpoint.npz`` (no pickle): θ, the Adam state and the template as arrays, and the rest
+(iteration, generator state, best validation, the run's flags and rollout config) as JSON bytes in ``meta_json``,
+stamped with its ``iteration``. It and ``log.csv`` are written whole to a temp file that ``os.replace`` then moves
+into place, so a kill at any moment leaves the previous version or the new one, never a mix.
 """
 
 from __future__ import annotations
@@ -13,28 +18,52 @@ from typing import Any
 
 import numpy as np
 
-from submission.loader import read_config
 from training.manifest import command_line, sha256, update_manifest
 from training.model import flat_to_params
 from training.scenarios import VALIDATION_SEED_START
+from training.workers import POLICY_KEYS
 
 LOG_FIELDS = ["iteration", "mean_fitness", "max_fitness", "validation_return", "episodes", "wall_s", "env_steps_per_s"]
+CHECKPOINT = "checkpoint.npz"
+_RESERVED = ("meta_json", "iteration")  # checkpoint entries that are not the learner's arrays
+
+
+def _publish(tmp: Path, path: Path) -> None:
+    """Move the fully written ``tmp`` over ``path`` in one step (atomic on POSIX and Windows)."""
+    os.replace(tmp, path)
 
 
 def save_checkpoint(out: Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
-    """Write ``checkpoint.npz`` then ``checkpoint.json`` atomically; the json names the iteration."""
-    np.savez(out / "checkpoint.tmp.npz", **arrays)
-    os.replace(out / "checkpoint.tmp.npz", out / "checkpoint.npz")
-    (out / "checkpoint.tmp.json").write_text(json.dumps(meta, indent=1))
-    os.replace(out / "checkpoint.tmp.json", out / "checkpoint.json")
+    """Write the one checkpoint file of ``out`` atomically; ``meta["iteration"]`` stamps it."""
+    clash = set(arrays) & set(_RESERVED)
+    if clash:
+        raise ValueError(f"checkpoint array names {sorted(clash)} are reserved")
+    meta_json = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    tmp = out / "checkpoint.tmp.npz"
+    with tmp.open("wb") as fh:
+        np.savez(fh, meta_json=meta_json, iteration=np.array(meta["iteration"], dtype=np.int64), **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    _publish(tmp, out / CHECKPOINT)
 
 
 def load_checkpoint(out: Path) -> tuple[dict[str, np.ndarray], dict]:
-    if not (out / "checkpoint.json").is_file():
-        raise FileNotFoundError(f"--resume/--export: no checkpoint in {out}; run without --resume first")
-    with np.load(out / "checkpoint.npz", allow_pickle=False) as data:
+    """The learner's arrays and the metadata of the checkpoint in ``out``."""
+    path = out / CHECKPOINT
+    if not path.is_file():
+        raise FileNotFoundError(f"--resume/--export: no {CHECKPOINT} in {out}; run without --resume first")
+    with np.load(path, allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
-    return arrays, json.loads((out / "checkpoint.json").read_text())
+    if "meta_json" not in arrays:
+        raise ValueError(
+            f"{path} is an older two-file checkpoint (with checkpoint.json), which a kill between its writes could "
+            "leave inconsistent; it cannot be resumed bit-identically: start a new --out"
+        )
+    meta = json.loads(arrays.pop("meta_json").tobytes().decode())
+    stamp = int(arrays.pop("iteration"))
+    if stamp != meta["iteration"]:
+        raise ValueError(f"{path}: stamped iteration {stamp} but its metadata says {meta['iteration']}")
+    return arrays, meta
 
 
 def init_record(init: str | Path | None) -> dict | None:
@@ -56,9 +85,9 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
     model_dir = Path(args.model_dir)
     params = flat_to_params(best_theta, template)
     np.savez(model_dir / "weights.npz", **params)
-    config = read_config(model_dir)
     hidden = [int(params[f"W{i}"].shape[1]) for i in range(3)]
-    config.update({"policy": "learned", "k": args.eval_k, "weights": "weights.npz", "hidden": hidden})
+    trained = {k: v for k, v in meta["rollout_config"].items() if k not in POLICY_KEYS}
+    config = {**trained, "policy": "learned", "weights": "weights.npz", "hidden": hidden}  # what the rollouts played
     (model_dir / "config.json").write_text(json.dumps(config, indent=2) + "\n")
     data = {
         "env": args.env,
@@ -69,7 +98,9 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
         "sigma": args.sigma,
         "lr": args.lr,
         "l2": args.l2,
-        "train_k": args.train_k,
+        "rollout_overrides": args.overrides,
+        "rollout_config": trained,
+        "exported_config": "the rollout config, with the learned policy (policy, weights, hidden)",
         "episode_steps": args.episode_steps,
         "best_validation_return": meta["best_validation"],
         "best_iteration": meta["best_iteration"],
@@ -90,10 +121,12 @@ def append_log(path: Path, row: dict, keep_until: int | None = None) -> None:
     if keep_until is not None:
         rows = [r for r in rows if int(r["iteration"]) <= keep_until]
     rows.append({k: row.get(k, "") for k in LOG_FIELDS})
-    with path.open("w", newline="") as fh:
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, LOG_FIELDS)
         writer.writeheader()
         writer.writerows(rows)
+    _publish(tmp, path)
 
 
 def plot_curve(log: Path, png: Path) -> None:

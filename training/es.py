@@ -2,8 +2,9 @@
 
 The pieces, each small and pure where it can be:
 
-- ``SharedNoiseTable``: one seeded float32 table of N(0, 1) noise. Every worker rebuilds the same table from
-  ``(size, seed)``, so the learner and the workers exchange noise *indices*, never noise vectors.
+- ``SharedNoiseTable``: one seeded float32 table of N(0, 1) noise, built once by the learner; Ray workers get the
+  same array from the object store (``SharedNoiseTable.wrap``, no copy), so the learner and the workers exchange
+  noise *indices*, never noise vectors.
 - mirrored sampling: each noise index ``i`` is evaluated twice, at ``θ + σε_i`` and ``θ − σε_i`` (``perturb``).
 - ``centered_ranks``: fitness shaping; returns become ranks in [-0.5, 0.5], so the update ignores the scale of
   the reward and outlier episodes.
@@ -39,6 +40,20 @@ class SharedNoiseTable:
         self.size = int(size)
         self.seed = int(seed)
         self.noise = np.random.default_rng(seed).standard_normal(self.size, dtype=np.float32)
+
+    @classmethod
+    def wrap(cls, noise: np.ndarray, seed: int) -> SharedNoiseTable:
+        """A table over an existing float32 array (e.g. a read-only one from Ray's object store), not copied.
+
+        Args:
+            noise: the 1-D float32 table built by ``SharedNoiseTable(size, seed)``.
+            seed: the seed it was built from (recorded, not used).
+        """
+        if noise.dtype != np.float32 or noise.ndim != 1 or noise.size == 0:
+            raise ValueError(f"noise must be a non-empty 1-D float32 array, got {noise.dtype} of shape {noise.shape}")
+        table = cls.__new__(cls)
+        table.size, table.seed, table.noise = int(noise.size), int(seed), noise
+        return table
 
     def get(self, index: int, dim: int) -> np.ndarray:
         """The noise vector ``ε`` of ``index``: a read-only float32 view of ``dim`` entries."""

@@ -3,9 +3,12 @@
 Each iteration draws ``pairs`` noise indices and episode specs, has the workers (``training/workers.py``) play the
 shipped agent at θ ± σε on them, turns the returns into the centered-rank gradient estimate and takes one Adam
 step (ES maximises return; see ``training/es.py``). Every ``validate_every`` iterations the unperturbed θ plays
-fixed validation episodes (seeds >= 50000) and the best validated θ is kept. Each iteration writes a checkpoint
-(``checkpoint.npz`` + ``checkpoint.json``, no pickle) and a CSV row; ``--resume`` continues bit-identically. The
-end exports ``weights.npz``, ``config.json`` and the ``training`` stage of ``MANIFEST.json`` into ``--model-dir``.
+fixed validation episodes (seeds >= 50000) and the best validated θ is kept. Each iteration writes a CSV row and
+one atomic checkpoint (``checkpoint.npz``, no pickle, stamped with its iteration); ``--resume`` continues
+bit-identically and refuses flags or a model config that differ from the checkpoint's. The rollouts play the model
+folder's config.json as it ships; ``--train-k`` is the one explicit override. The end exports ``weights.npz``, the
+config the rollouts played (with the learned policy) as ``config.json``, and the ``training`` stage of
+``MANIFEST.json`` (which records that config) into ``--model-dir``.
 
     python -m training.train --env l2rpn_case14_sandbox --iterations 50 --pairs 16 --workers 2
 """
@@ -30,14 +33,21 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # `python training/train.py` as well as `python -m training.train`
     sys.path.insert(0, str(ROOT))
 
+from submission.config import validate_config  # noqa: E402
 from submission.features import extract  # noqa: E402
-from submission.loader import read_config  # noqa: E402
 from submission.policy import load_params  # noqa: E402
-from training.artifacts import append_log, export, load_checkpoint, plot_curve, save_checkpoint  # noqa: E402
+from training.artifacts import CHECKPOINT, append_log, export, load_checkpoint, plot_curve, save_checkpoint  # noqa: E402
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
 from training.model import normalisation_stats, params_to_flat  # noqa: E402
 from training.scenarios import VALIDATION_SEED_START, check_training_seed, make_env, mixes  # noqa: E402
-from training.workers import EpisodeSpec, LocalPool, RayPool, scenario_counts  # noqa: E402
+from training.workers import (  # noqa: E402
+    POLICY_KEYS,
+    EpisodeSpec,
+    LocalPool,
+    RayPool,
+    rollout_config,
+    scenario_counts,
+)
 
 
 @dataclass
@@ -56,10 +66,9 @@ class Args:
     """Adam step size"""
     l2: float = 0.005
     """L2 weight decay coefficient of the Adam update"""
-    train_k: int = 10
-    """K (policy candidates simulated per search) while training"""
-    eval_k: int = 20
-    """K written to config.json for the shipped agent"""
+    train_k: int | None = None
+    """override the model config's K (policy candidates per search) in the rollouts; the export ships this same K
+    and MANIFEST.json records the override. Default: the config's K, as it ships"""
     workers: int = 0
     """rollout workers: 0 runs in-process without Ray; N starts N Ray actors"""
     ray_address: str | None = None
@@ -85,7 +94,8 @@ class Args:
     norm_steps: int = 300
     """do-nothing steps on training seeds used for the feature normalisation of a fresh network"""
     export: bool = False
-    """only export the best validated θ of the checkpoint in --out into --model-dir, without training"""
+    """only export the best validated θ of the checkpoint in --out into --model-dir, without training (pass the
+    run's flags: they are checked as for --resume)"""
     json: bool = False
     """print the final summary as JSON"""
 
@@ -93,6 +103,8 @@ class Args:
         check_training_seed(self.seed)
         if self.seed >= VALIDATION_SEED_START:
             raise ValueError(f"--seed must be below {VALIDATION_SEED_START} (validation seeds start there)")
+        if self.train_k is not None and self.train_k < 0:
+            raise ValueError(f"--train-k must be >= 0, got {self.train_k}")
         for name in ("pairs", "episode_steps", "validate_every", "validation_episodes", "noise_size"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
@@ -101,6 +113,18 @@ class Args:
         self.hidden = tuple(int(h) for h in self.hidden)
         self.model_dir = str(Path(self.model_dir or ROOT / "submission" / "models" / self.env))
         self.out = str(Path(self.out or ROOT / "runs" / f"es_{self.env}"))
+
+    @property
+    def overrides(self) -> dict:
+        """Config keys the rollouts (and so the export) take from flags instead of the model's config.json."""
+        return {} if self.train_k is None else {"k": self.train_k}
+
+
+#: flags that shape a run's trajectory or its export: a resume (or --export) must repeat them exactly
+RUN_FLAGS = (
+    "env", "seed", "noise_size", "sigma", "pairs", "episode_steps", "lr", "l2", "train_k",
+    "validate_every", "validation_episodes", "hidden", "init", "norm_steps",
+)  # fmt: skip
 
 
 def _field_docs() -> dict[str, str]:
@@ -123,7 +147,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         elif isinstance(default, tuple):
             parser.add_argument(flag, type=int, nargs=len(default), default=default, help=f"{docs[f.name]} {default}")
         else:
-            kind = str if default is None else type(default)
+            kind = {"int | None": int, "str | None": str}.get(str(f.type), type(default))
             parser.add_argument(flag, type=kind, default=default, help=f"{docs[f.name]} (default: {default})")
     return Args(**vars(parser.parse_args(argv)))
 
@@ -180,10 +204,11 @@ def initial_params(args: Args, env: Any, config: dict, n_actions: int) -> dict[s
 
 
 class Learner:
-    """θ, the optimiser, the learner's generator and the best validated θ: everything a checkpoint holds."""
+    """θ, the optimiser, the learner's generator, the best validated θ and the rollout config: a checkpoint."""
 
-    def __init__(self, args: Args, template: dict[str, np.ndarray]) -> None:
-        self.args, self.template = args, template
+    def __init__(self, args: Args, template: dict[str, np.ndarray], config: dict) -> None:
+        """``config``: what the rollouts play (``training.workers.rollout_config``), exported at the end."""
+        self.args, self.template, self.config = args, template, config
         self.theta = params_to_flat(template)
         self.adam = Adam(self.theta.size, lr=args.lr, l2coeff=args.l2)
         self.rng = np.random.default_rng(args.seed)
@@ -205,16 +230,16 @@ class Learner:
             "best_iteration": self.best_iteration,
             "last_validation": float(self.last_validation),
             "args": dataclasses.asdict(self.args),
+            "rollout_config": self.config,
         }
 
     @classmethod
-    def from_checkpoint(cls, args: Args, out: Path) -> Learner:
+    def from_checkpoint(cls, args: Args, out: Path, config: dict) -> Learner:
+        """The learner of the checkpoint in ``out``; refuses ``args`` or a ``config`` other than the checkpoint's."""
         arrays, meta = load_checkpoint(out)
+        check_same_run(args, config, meta, out)
         template = {k.removeprefix("template_"): v for k, v in arrays.items() if k.startswith("template_")}
-        for key in ("env", "noise_size", "seed", "sigma", "pairs", "episode_steps", "train_k"):
-            if meta["args"][key] != getattr(args, key):
-                print(f"warning: --{key} is {getattr(args, key)!r} but the checkpoint used {meta['args'][key]!r}")
-        self = cls(args, template)
+        self = cls(args, template, meta["rollout_config"])
         self.theta, self.best_theta = arrays["theta"], arrays["best_theta"]
         self.adam.load_state_dict({k.removeprefix("adam_"): v for k, v in arrays.items() if k.startswith("adam_")})
         self.rng.bit_generator.state = meta["rng_state"]
@@ -250,12 +275,33 @@ class Learner:
         return {"mean_fitness": float(both.mean()), "max_fitness": float(both.max()), "env_steps_per_s": steps / wall}
 
 
+def check_same_run(args: Args, config: dict, meta: dict, out: Path) -> None:
+    """Refuse to continue (or export) a checkpoint with other run flags or another model config, naming them all."""
+    now = json.loads(json.dumps(dataclasses.asdict(args)))  # tuples as lists, as the checkpoint stores them
+    diffs = [
+        f"--{k.replace('_', '-')} {meta['args'].get(k)!r} in the checkpoint, {now[k]!r} now"
+        for k in RUN_FLAGS
+        if meta["args"].get(k) != now[k]
+    ]
+    before, after = (validate_config(c, out) for c in (meta["rollout_config"], config))
+    diffs += [
+        f"config.json {k!r} {before[k]!r} in the checkpoint's rollouts, {after[k]!r} now"
+        for k in sorted(set(before) | set(after))
+        if k not in POLICY_KEYS and before.get(k) != after.get(k)
+    ]
+    if diffs:
+        raise ValueError(
+            f"{out / CHECKPOINT} is another run's: " + "; ".join(diffs) + ". Repeat the checkpoint's flags and "
+            "model config to continue it bit-identically, or pass another --out to start a new run"
+        )
+
+
 # -- the run ---------------------------------------------------------------------------------------------------------
-def make_pool(args: Args, template: dict[str, np.ndarray]) -> LocalPool | RayPool:
-    kwargs = dict(env_name=args.env, model_dir=args.model_dir, template=template, train_k=args.train_k)
-    kwargs.update(noise_size=args.noise_size, noise_seed=args.seed)
+def make_pool(args: Args, template: dict[str, np.ndarray], noise: SharedNoiseTable) -> LocalPool | RayPool:
+    """The rollout workers: in-process for ``--workers 0``, else Ray actors sharing the one ``noise`` table."""
+    kwargs = dict(env_name=args.env, model_dir=args.model_dir, template=template, overrides=args.overrides)
     if args.workers == 0 and args.ray_address is None:
-        return LocalPool(**kwargs)
+        return LocalPool(noise=noise, **kwargs)
     import ray
 
     started = not ray.is_initialized()
@@ -265,15 +311,14 @@ def make_pool(args: Args, template: dict[str, np.ndarray]) -> LocalPool | RayPoo
         else:  # local actors inherit this environment, so they import `submission` and `training`
             os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
             ray.init(num_cpus=args.workers, include_dashboard=False, log_to_driver=False)
-    return RayPool(max(1, args.workers), shutdown=started, **kwargs)
+    return RayPool(max(1, args.workers), noise, shutdown=started, **kwargs)
 
 
-def train_loop(args: Args, learner: Learner, pool: Any, counts: dict, out: Path) -> None:
+def train_loop(args: Args, learner: Learner, pool: Any, noise: SharedNoiseTable, counts: dict, out: Path) -> None:
     """Iterate up to ``args.iterations``: one generation, maybe a validation, a CSV row and a checkpoint each."""
     from tqdm import tqdm
 
     log = out / "log.csv"
-    noise = SharedNoiseTable(args.noise_size, args.seed)
     val_specs = validation_specs(counts, args.validation_episodes, args.episode_steps)
     if learner.iteration == 0:
         t0 = time.perf_counter()
@@ -288,7 +333,7 @@ def train_loop(args: Args, learner: Learner, pool: Any, counts: dict, out: Path)
         if it % args.validate_every == 0 or it == args.iterations:
             row["validation_return"] = learner.validate(pool, val_specs)
         row.update(iteration=it, episodes=learner.episodes, wall_s=time.perf_counter() - t0)
-        append_log(log, row, keep)
+        append_log(log, row, keep)  # a kill before the checkpoint below: the resume redoes `it` and this row
         save_checkpoint(out, learner.arrays(), learner.meta())
         bar.set_postfix(fit=f"{row['mean_fitness']:.1f}", val=f"{learner.last_validation:.1f}")
 
@@ -299,19 +344,20 @@ def run(args: Args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(args.env)
     counts = scenario_counts(env)
+    config = rollout_config(model_dir, args.overrides)
     if args.resume or args.export:
-        learner = Learner.from_checkpoint(args, out)
-    elif (out / "checkpoint.json").is_file():
+        learner = Learner.from_checkpoint(args, out, config)
+    elif (out / CHECKPOINT).is_file() or (out / "checkpoint.json").is_file():
         raise FileExistsError(f"{out} holds a checkpoint: pass --resume to continue it, or another --out")
     else:
-        config = read_config(model_dir)
         n_actions = json.loads((model_dir / config["table"]).read_text())["n_actions"]
-        learner = Learner(args, initial_params(args, env, config, n_actions))
+        learner = Learner(args, initial_params(args, env, config, n_actions), config)
     start_wall = time.perf_counter()
     if not args.export and learner.iteration < args.iterations:
-        pool = make_pool(args, learner.template)
+        noise = SharedNoiseTable(args.noise_size, args.seed)  # the only table: workers map it, never rebuild it
+        pool = make_pool(args, learner.template, noise)
         try:
-            train_loop(args, learner, pool, counts, out)
+            train_loop(args, learner, pool, noise, counts, out)
         finally:
             pool.close()
         plot_curve(out / "log.csv", out / "training_curve.png")

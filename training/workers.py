@@ -1,10 +1,13 @@
 """Rollout workers for ES (paper section 4.3, Algorithm 1's inner loop): the shipped agent plays whole episodes.
 
-A ``RolloutWorker`` holds one environment and the very ``SASAgent`` that ships (``submission.loader.load_agent``
-with ``policy="table-order"`` and the training K), whose ``policy`` is then swapped for an ``MLPPolicy``. For each
-noise index ``i`` it sets the policy to ``θ + σε_i`` and ``θ − σε_i`` (mirrored sampling) and plays the *same*
-episode with both (common random numbers). Noise comes from a ``SharedNoiseTable`` rebuilt in the worker from
-``(size, seed)``: the learner sends indices, never vectors.
+A ``RolloutWorker`` holds one environment and the very ``SASAgent`` that ships: ``submission.loader.load_agent`` on
+the model folder, with the env's parameters, and the folder's ``config.json`` as it is (K, redispatch, screen, …)
+unless the learner passes explicit ``overrides`` (recorded in the checkpoint and exported: what ships is what was
+trained). Only the agent's ``policy`` is swapped, for an ``MLPPolicy`` at θ ± σε. Each task is a pure function of
+its inputs: ``evaluate_pair(θ, i, σ, spec)`` plays the *same* episode at θ + σε_i and θ − σε_i (mirrored sampling,
+common random numbers), ``evaluate_theta(θ, spec)`` plays it at θ. So a retried or re-submitted task gives the same
+numbers, whichever worker runs it. (One caveat: the agent's wall-clock budget ``max_ms_per_step``; when it binds,
+the search depends on the machine's speed.)
 
 Fitness, stated once (ES maximises it): the episode return
 
@@ -13,29 +16,38 @@ Fitness, stated once (ES maximises it): the episode return
 summed over the steps the agent survived (nothing is counted for the step that ends in a game over, nor after).
 It is survival time, discounted by the Joule-loss term of the L2RPN operation cost.
 
-``RayPool`` runs one ``ray.remote(RolloutWorker)`` actor per CPU; ``LocalPool`` runs one worker in-process
-(``--workers 0``). Both split the pairs into contiguous chunks and return results in pair order, so the learner
-is deterministic whatever the number of workers.
+``LocalPool`` runs one worker in-process (``--workers 0``). ``RayPool`` runs ``n`` restartable Ray actors: the noise
+table is ``ray.put`` once and every actor maps the same object; each generation θ is put once and the tasks (one
+mirrored pair, or one validation episode, each) go to whichever actor is idle (``ray.wait``), so a slow actor does
+not hold up the generation. Ray restarts an actor that dies and retries its task there; a task whose actor is
+gone for good is re-submitted to another actor, and a fresh actor takes the dead one's place. Both pools return
+results in task order, so the learner is deterministic whatever the number of workers or failures.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from submission.config import validate_config
 from submission.loader import load_agent, read_config
 from submission.policy import MLPPolicy
 from training.es import SharedNoiseTable
 from training.model import flat_to_params
 from training.scenarios import make_env, mixes
 
-#: ES learns the ranking of the topology search (the paper's SAS). The additions around it that do not rank table
-#: actions stay off in training rollouts, whatever the model's config.json says: they would blur the fitness of
-#: the ranking, and shipped weights must not change when one of them is switched on after training.
-SEARCH_ONLY = {"redispatch": False, "widen_when_lost": False}
+#: config keys that describe the policy network, which ES itself sets (θ): the rollouts ignore them, the export
+#: writes them, and a resume does not compare them.
+POLICY_KEYS = ("policy", "weights", "hidden")
+#: Ray actor fault tolerance: restarts per actor, and retries of a task on its (restarted) actor
+MAX_RESTARTS, MAX_TASK_RETRIES = 3, 3
+#: times one task may be re-submitted to another actor after Ray gave up on it
+MAX_RESUBMITS = 3
 
 
 class EpisodeSpec(NamedTuple):
@@ -46,6 +58,16 @@ class EpisodeSpec(NamedTuple):
     start: int  # steps of the time series skipped before the episode starts ("init ts")
     max_steps: int  # episode length cap ("max step")
     mix: str | None = None  # mix name for a multimix env, None for a plain env
+
+
+def rollout_config(model_dir: str | Path, overrides: dict | None = None) -> dict:
+    """The config the rollouts play: the folder's ``config.json`` as written, ``overrides`` on top, checked.
+
+    The export writes this very dict (plus the learned policy's keys) back as ``config.json``.
+    """
+    config = {**read_config(Path(model_dir)), **(overrides or {})}
+    validate_config(config, f"{Path(model_dir) / 'config.json'} with overrides {overrides}")
+    return config
 
 
 def scenario_counts(env: Any) -> dict[str | None, tuple[int, int]]:
@@ -70,31 +92,32 @@ class RolloutWorker:
         env_name: str,
         model_dir: str | Path,
         template: dict[str, np.ndarray],
-        train_k: int,
-        noise_size: int,
-        noise_seed: int,
+        noise: SharedNoiseTable | np.ndarray,
+        noise_seed: int = -1,
+        overrides: dict | None = None,
     ) -> None:
         """
         Args:
             env_name: grid2op env to make (``training.scenarios.make_env``); a multimix env picks a mix per spec.
-            model_dir: the model folder whose config and action table the agent is built from.
+            model_dir: the model folder whose config and action table the agent is built from, as they ship.
             template: submission-layout arrays (``mean``, ``std``, ``W0`` … ``b3``) fixing the layer shapes and
                 the normalisation; θ replaces only the layers.
-            train_k: K of the agent during training (candidates simulated per search).
-            noise_size, noise_seed: the shared noise table, identical to the learner's.
+            noise: the learner's shared noise table, or its array (a Ray actor gets it from the object store).
+            noise_seed: the seed the array was built from, when ``noise`` is an array (recorded only).
+            overrides: config keys that replace the folder's for these rollouts (explicit flags of the learner).
         """
         self.env = make_env(env_name)
         self.envs = mixes(self.env)
-        config = read_config(Path(model_dir))
         first = next(iter(self.envs.values()))
-        overrides = {**SEARCH_ONLY, "k": train_k, "policy": "table-order"}
-        self.agent = load_agent(first.action_space, model_dir, overrides=overrides)
+        self.config = rollout_config(model_dir, overrides)
+        self.agent = load_agent(first.action_space, model_dir, overrides=overrides, parameters=first.parameters)
         self.template = {k: np.asarray(v) for k, v in template.items()}
-        self.policy = MLPPolicy(self.template, config["features"])
+        self.policy = MLPPolicy(self.template, self.config["features"])
         if self.policy.n_actions != len(self.agent.table):
             raise ValueError(f"template scores {self.policy.n_actions} actions; the table has {len(self.agent.table)}")
         self.agent.policy = self.policy
-        self.noise = SharedNoiseTable(noise_size, noise_seed)
+        is_table = isinstance(noise, SharedNoiseTable)
+        self.noise = noise if is_table else SharedNoiseTable.wrap(np.asarray(noise), noise_seed)
         self.env_steps = 0
         self.rollout_s = 0.0
 
@@ -122,31 +145,28 @@ class RolloutWorker:
         self.rollout_s += time.perf_counter() - start
         return total, steps
 
-    def evaluate(
-        self, theta: np.ndarray, noise_indices: list[int], sigma: float, episode_specs: list[EpisodeSpec]
-    ) -> list[tuple[int, float, float, int]]:
-        """For each pair ``j``: returns of θ ± σε at ``noise_indices[j]`` on ``episode_specs[j]``.
-
-        Returns ``(noise index, return of θ+σε, return of θ−σε, env steps of both)`` per pair, in order.
-        """
-        if len(noise_indices) != len(episode_specs):
-            raise ValueError(f"{len(noise_indices)} noise indices for {len(episode_specs)} episode specs")
+    def evaluate_pair(
+        self, theta: np.ndarray, index: int, sigma: float, spec: EpisodeSpec
+    ) -> tuple[int, float, float, int]:
+        """Returns of θ ± σε at noise ``index`` on ``spec``: ``(index, return of θ+σε, of θ−σε, env steps of both)``."""
         theta = np.asarray(theta, dtype=np.float32)
-        out = []
-        for index, spec in zip(noise_indices, episode_specs, strict=True):
-            eps = self.noise.get(int(index), theta.size)
-            self._set(theta + np.float32(sigma) * eps)
-            r_pos, n_pos = self.play(EpisodeSpec(*spec))
-            self._set(theta - np.float32(sigma) * eps)
-            r_neg, n_neg = self.play(EpisodeSpec(*spec))
-            out.append((int(index), r_pos, r_neg, n_pos + n_neg))
-        return out
+        eps = self.noise.get(int(index), theta.size)
+        self._set(theta + np.float32(sigma) * eps)
+        r_pos, n_pos = self.play(EpisodeSpec(*spec))
+        self._set(theta - np.float32(sigma) * eps)
+        r_neg, n_neg = self.play(EpisodeSpec(*spec))
+        return int(index), r_pos, r_neg, n_pos + n_neg
 
-    def validate(self, theta: np.ndarray, episode_specs: list[EpisodeSpec]) -> tuple[float, int]:
-        """Mean return and total survived steps of the unperturbed θ over ``episode_specs``."""
+    def evaluate_theta(self, theta: np.ndarray, spec: EpisodeSpec) -> tuple[float, int]:
+        """Return and survived steps of the unperturbed θ on ``spec`` (validation)."""
         self._set(theta)
-        results = [self.play(EpisodeSpec(*s)) for s in episode_specs]
-        return float(np.mean([r for r, _ in results])), int(sum(n for _, n in results))
+        return self.play(EpisodeSpec(*spec))
+
+    def info(self) -> dict[str, Any]:
+        """What this worker plays with: the rollout config, its process and where its noise table lives."""
+        noise = self.noise.noise
+        shared = not (noise.flags.writeable or noise.flags.owndata)  # a read-only view: mapped, not built here
+        return {"config": self.config, "pid": os.getpid(), "noise_size": self.noise.size, "noise_mapped": shared}
 
     def speed(self) -> dict[str, float]:
         """Env steps played and seconds spent inside rollouts since the worker was built (or last reset)."""
@@ -156,10 +176,9 @@ class RolloutWorker:
         self.env_steps, self.rollout_s = 0, 0.0
 
 
-def chunks(n: int, parts: int) -> list[slice]:
-    """``parts`` contiguous, nearly equal slices of ``range(n)`` (empty ones dropped)."""
-    bounds = np.linspace(0, n, max(1, parts) + 1).round().astype(int)
-    return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+def validation_mean(results: list[tuple[float, int]]) -> tuple[float, int]:
+    """Mean return and total survived steps of per-episode ``(return, steps)``, in episode order."""
+    return float(np.mean([r for r, _ in results])), int(sum(n for _, n in results))
 
 
 class LocalPool:
@@ -170,10 +189,13 @@ class LocalPool:
         self.n = 1
 
     def evaluate(self, theta, noise_indices, sigma, specs) -> list[tuple[int, float, float, int]]:
-        return self.worker.evaluate(theta, list(noise_indices), sigma, list(specs))
+        return [self.worker.evaluate_pair(theta, i, sigma, s) for i, s in zip(noise_indices, specs, strict=True)]
 
     def validate(self, theta, specs) -> tuple[float, int]:
-        return self.worker.validate(theta, list(specs))
+        return validation_mean([self.worker.evaluate_theta(theta, s) for s in specs])
+
+    def info(self) -> list[dict[str, Any]]:
+        return [self.worker.info()]
 
     def speed(self) -> list[dict[str, float]]:
         return [self.worker.speed()]
@@ -186,34 +208,87 @@ class LocalPool:
 
 
 class RayPool:
-    """``n`` Ray actors; θ is ``ray.put`` once per call, the chunks fan out, and one ``ray.get`` collects them."""
+    """``n`` restartable Ray actors fed task by task; see the module docstring."""
 
-    def __init__(self, n: int, shutdown: bool = False, **worker_kwargs: Any) -> None:
-        """``n`` actors built with ``worker_kwargs``; ``shutdown``: ``close`` also stops Ray (we started it)."""
+    def __init__(
+        self,
+        n: int,
+        noise: SharedNoiseTable,
+        shutdown: bool = False,
+        worker: type = RolloutWorker,
+        **worker_kwargs: Any,
+    ) -> None:
+        """
+        Args:
+            n: number of actors (one CPU each).
+            noise: the learner's noise table; put in the object store once, here.
+            shutdown: ``close`` also stops Ray (the caller started it for this pool).
+            worker: the actor class (``RolloutWorker``; tests pass stand-ins with the same methods).
+            worker_kwargs: the other arguments of ``worker``.
+        """
         import ray
 
-        self.ray, self.shutdown = ray, shutdown
-        actor = ray.remote(num_cpus=1)(RolloutWorker)
-        self.actors = [actor.remote(**worker_kwargs) for _ in range(n)]
-        self.n = n
+        self.ray, self.shutdown, self.n = ray, shutdown, n
+        # an ObjectRef argument reaches the actor as the stored array; held here so that a restart finds it
+        self.noise_ref = ray.put(noise.noise)
+        self.kwargs = {**worker_kwargs, "noise": self.noise_ref, "noise_seed": noise.seed}
+        options = dict(num_cpus=1, max_restarts=MAX_RESTARTS, max_task_retries=MAX_TASK_RETRIES)
+        self.actor_class = ray.remote(**options)(worker)
+        self.actors = [self.actor_class.remote(**self.kwargs) for _ in range(n)]
+        self.replaced = 0  # actors that died for good and were replaced
 
     def evaluate(self, theta, noise_indices, sigma, specs) -> list[tuple[int, float, float, int]]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
-        parts = chunks(len(specs), self.n)
-        refs = [
-            a.evaluate.remote(ref, list(noise_indices[s]), sigma, list(specs[s]))
-            for a, s in zip(self.actors, parts, strict=False)
-        ]
-        return [r for part in self.ray.get(refs) for r in part]
+        tasks = [(ref, int(i), sigma, tuple(s)) for i, s in zip(noise_indices, specs, strict=True)]
+        return self.run("evaluate_pair", tasks)
 
     def validate(self, theta, specs) -> tuple[float, int]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
-        parts = chunks(len(specs), self.n)
-        refs = [a.validate.remote(ref, list(specs[s])) for a, s in zip(self.actors, parts, strict=False)]
-        results = self.ray.get(refs)
-        counts = [s.stop - s.start for s in parts]
-        mean = float(np.dot([m for m, _ in results], counts) / sum(counts))
-        return mean, int(sum(n for _, n in results))
+        return validation_mean(self.run("evaluate_theta", [(ref, tuple(s)) for s in specs]))
+
+    def _submit(self, actor: Any, method: str, args: tuple) -> Any:
+        return getattr(actor, method).remote(*args)
+
+    def run(self, method: str, tasks: list[tuple]) -> list[Any]:
+        """``method(*args)`` for each task on the next idle actor; results in task order."""
+        from ray.exceptions import ActorDiedError, RayActorError
+
+        results: list[Any] = [None] * len(tasks)
+        queue, attempts, idle = list(range(len(tasks))), [0] * len(tasks), list(self.actors)
+        in_flight: dict[Any, tuple[int, Any]] = {}
+        while queue or in_flight:
+            while queue and idle:
+                actor, task = idle.pop(0), queue.pop(0)
+                in_flight[self._submit(actor, method, tasks[task])] = (task, actor)
+            (ref,), _ = self.ray.wait(list(in_flight), num_returns=1)
+            task, actor = in_flight.pop(ref)
+            try:
+                results[task] = self.ray.get(ref)  # ready: does not block
+                idle.append(actor)
+            except RayActorError as exc:
+                if exc.actor_init_failed or attempts[task] >= MAX_RESUBMITS:
+                    raise RuntimeError(f"rollout task {task} of {method} failed {attempts[task] + 1} times") from exc
+                attempts[task] += 1
+                queue.insert(0, task)  # to the next idle actor
+                print(
+                    f"warning: a rollout actor was lost ({type(exc).__name__}); task {task} re-submitted",
+                    file=sys.stderr,
+                )
+                if isinstance(exc, ActorDiedError):  # gone for good: a fresh actor takes its place
+                    idle.append(self._replace(actor))
+                else:  # unavailable for now: it comes back once Ray has restarted it
+                    idle.append(actor)
+        return results
+
+    def _replace(self, actor: Any) -> Any:
+        self.ray.kill(actor, no_restart=True)
+        fresh = self.actor_class.remote(**self.kwargs)
+        self.actors[self.actors.index(actor)] = fresh
+        self.replaced += 1
+        return fresh
+
+    def info(self) -> list[dict[str, Any]]:
+        return self.ray.get([a.info.remote() for a in self.actors])
 
     def speed(self) -> list[dict[str, float]]:
         return self.ray.get([a.speed.remote() for a in self.actors])
