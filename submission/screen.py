@@ -382,10 +382,13 @@ class Screen:
         first, second = self._solve(state, rows[:h], lost[:h]), self._solve(state, rows[h:], lost[h:])
         return np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])
 
-    def _sweep(self, state: _State, rows: list[_Row], lost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One ScenarioSweep: rho (rows x lines; inf where a row does not converge or splits) and losses (MW).
+    def _sweep(self, state: _State, rows: list[_Row], lost: np.ndarray, flat: bool = False) -> tuple:
+        """One ScenarioSweep: rho (rows x lines; inf where a row splits the grid or diverges) and losses (MW).
         ``lost``: lines out on top of each row; one the row itself sets goes out through a new TopoAction (the
-        sweep refuses a line in both a row's mask and its action)."""
+        sweep refuses a line in both a row's mask and its action). Rows started from the base state's voltages
+        that diverge or need most of the iterations are solved again from a flat start: on stressed states the
+        first start can diverge or land on another solution where grid2op's backend (started from a DC power
+        flow of the row) converges (measured: rho 17.5 instead of 6.7)."""
         touched = lost & np.stack([r.touches for r in rows])
         topos = [r.topo for r in rows]
         for i in np.flatnonzero(touched.any(axis=1)):
@@ -405,8 +408,12 @@ class Screen:
             sweep.set_contingency_lines(np.ascontiguousarray(out[:, :n_lines]))
             if out.shape[1] > n_lines:
                 sweep.set_contingency_trafos(np.ascontiguousarray(out[:, n_lines:]))
-        sweep.compute(*state.solve)
-        converged = np.asarray(sweep.converged_mask(), dtype=bool)
+        v_init, max_it, tol = state.solve
+        sweep.compute(np.ones_like(v_init) if flat else v_init, max_it, tol)
+        converged, iters = np.asarray(sweep.converged_mask(), dtype=bool), np.asarray(sweep.get_row_nb_iter())
         rho = np.where(converged[:, None], sweep.compute_flows() * 1000.0 / state.thermal, np.inf)  # kA -> A
-        gen_p = sweep.get_gen_results()[..., 0]
-        return rho, np.where(converged, gen_p.sum(axis=1) - state.load_total, np.inf)
+        losses = np.where(converged, sweep.get_gen_results()[..., 0].sum(axis=1) - state.load_total, np.inf)
+        again = np.flatnonzero((iters > 0) & (~converged | (iters >= max_it - 2)))  # 0 iterations: a split grid
+        if again.size and not flat:
+            rho[again], losses[again] = self._sweep(state, [rows[i] for i in again], lost[again], flat=True)
+        return rho, losses

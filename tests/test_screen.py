@@ -1,5 +1,6 @@
 """The batched power-flow screen (submission/screen.py, issue 8) against obs.simulate on real bundled grids."""
 
+import json
 import logging
 import math
 import sys
@@ -196,8 +197,8 @@ def test_lines_maintenance_takes_out_next_step_are_out_in_every_row(track1):
     assert obs.time_next_maintenance[line] == 1 and obs.line_status[line]
     sample = list(range(0, len(table), 5))
     result = screen.score(obs, [table[i] for i in sample], sample)
-    touching = [bool(table[i].set_bus[[e.action_space.line_or_pos_topo_vect[line],
-                                        e.action_space.line_ex_pos_topo_vect[line]]].any()) for i in sample]  # fmt: skip
+    ends = [e.action_space.line_or_pos_topo_vect[line], e.action_space.line_ex_pos_topo_vect[line]]
+    touching = [bool(np.asarray(table[i].set_bus)[ends].any()) for i in sample]
     assert np.array_equal(~result.supported, touching)
     assert_matches(obs, result, [table[i] for i in sample])
 
@@ -249,3 +250,31 @@ def test_build_without_lightsim2grid_returns_none_and_warns(case14, monkeypatch,
         assert Screen.build(e.action_space, table.actions) is None
     warnings = [r for r in caplog.records if "lightsim2grid cannot be imported" in r.getMessage()]
     assert len(warnings) == 1
+
+
+def test_a_stressed_state_matches_simulate(track1):
+    """Max rho 2.4 with three lines out and overflow counters at 2 (track-1 seed 35, step 136 of do-nothing):
+    rows there need the flat-start retry and the protection counters to agree with simulate."""
+    e, table, screen = track1
+    obs = e.reset(seed=35, options={"time serie id": 1})
+    while obs.current_step < 136:
+        obs, _, done, _ = e.step(e.action_space())
+        assert not done
+    assert obs.rho.max() > 2 and obs.timestep_overflow.max() >= 2
+    sample = list(range(0, len(table), 2))
+    assert_matches(obs, screen.score(obs, [table[i] for i in sample], sample), [table[i] for i in sample])
+
+
+def test_benchmark_runs_and_reports_figures(tmp_path):
+    from benchmarks.screen import main
+
+    out = tmp_path / "screen.json"
+    args = ["--states", "1", "--sources", "track1", "--seeds", "0", "--rho", "0.5", "--per-episode", "1"]
+    assert main([*args, "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    figures = doc["summary"]["all"]
+    assert figures["states"] == 1 and figures["candidates_per_state"] > 100
+    assert figures["screen_ms_per_row"] > 0 and figures["ratio"] > 1 and figures["delta_max"] < 1e-5
+    assert figures["same_decision_M5"] == 1.0 and len(doc["states"]) == 1
+    with pytest.raises(SystemExit):
+        main(["--seeds", "100"])  # reserved seeds are refused
