@@ -217,14 +217,15 @@ class SASAgent(BaseAgent):
         if dn_sim is not None or not quiet:
             quiet = not rules.needs_action(obs, None if dn_sim is None else max(dn_sim, maint), self.rho_threshold)
         reconnect = [Candidate(lb, a) for lb, a in rules.reconnections(obs, asp, self.maintenance_horizon)]
-        if quiet:
-            found, dn_risk = self._safe_step_screened(obs, reconnect, plan), None
+        if quiet:  # the attack lines weigh only in the search: a safe step plays what is safe now
+            safe_plan = Contingencies(plan.lines[plan.n_attack :])
+            found, dn_score = self._safe_step_screened(obs, reconnect, safe_plan), None
         else:
-            dn_risk = None if dn_sim is None else dn.confirmed(0, dn_sim)
-            found = self._act_on_risk_screened(obs, reconnect, plan, dn_risk)
+            dn_score = None if dn_sim is None else dn.confirmed(0, dn_sim)[1]
+            found = self._act_on_risk_screened(obs, reconnect, plan, dn_score)
         if found:
             return found.action, found.label, found.risk
-        return self.do_nothing, "do-nothing", dn_risk if dn_risk is not None else dn_sim
+        return self.do_nothing, "do-nothing", dn_sim
 
     def _confirm(self, obs: Any, candidates: list, plan: Contingencies, baseline: float | None, first_k: int = 0):
         if not candidates or self.evaluate.exhausted:
@@ -268,12 +269,12 @@ class SASAgent(BaseAgent):
         widen = self.widen_rho is not None and (found is None or found.risk >= self.widen_rho)
         if rest and widen and not self.evaluate.exhausted:
             # the action set leaves the grid loaded: the rest of the table (the paper's K = N)
-            found = self._confirm(obs, rest, plan, found.risk if found else dn_risk) or found
+            found = self._confirm(obs, rest, plan, found.rank if found else dn_risk) or found
         if self.unitary is not None and dn_risk is None and (found is None or found.risk >= 1.0):
             over = np.flatnonzero(np.asarray(obs.rho) >= 1.0)
             subs = rules.neighbourhood(obs, asp, over if over.size else np.array([int(np.argmax(obs.rho))]))
             unitary = [Candidate(label, action) for label, action in self.unitary.candidates(obs, subs)]
-            found = self._confirm(obs, unitary, plan, found.risk if found else None) or found
+            found = self._confirm(obs, unitary, plan, found.rank if found else None) or found
         if self.redispatch and (found is None or found.risk >= self.rho_threshold) and not self.evaluate.exhausted:
             base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if dn_risk is None else dn_risk, 0)
             found = self._shift_screened(obs, plan, base)
@@ -289,13 +290,13 @@ class SASAgent(BaseAgent):
         screened = self._screen(obs, candidates, plan)
         # shifts the screen cannot model (a dispatch under way) are all simulated, as without the screen
         n = len(candidates)
-        single = confirm(obs, candidates, screened, self.evaluate, base.risk, self.n_confirm, n, self.loss_margin)
+        single = confirm(obs, candidates, screened, self.evaluate, base.rank, self.n_confirm, n, self.loss_margin)
         best = single or base
         ranked = np.where(np.isfinite(screened.risk), screened.risk, self._confirmed_risks(candidates))
         combos = redispatch.combinations(shifts, ranked, base)
         if combos:
             combined = [Candidate(label, action) for label, action in combos]
-            found = self._confirm(obs, combined, plan, best.risk, first_k=len(combined))
+            found = self._confirm(obs, combined, plan, best.rank, first_k=len(combined))
             best = found or best
         return best if math.isfinite(best.risk) else None
 

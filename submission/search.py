@@ -152,10 +152,18 @@ class Evaluator:
 
 @dataclass
 class SearchResult:
+    """The chosen candidate: ``risk`` is its max rho (maintenance losses included), what thresholds read;
+    ``score`` is what candidates are compared by (``risk`` plus the weighted attack overload; None: ``risk``)."""
+
     action: Any
     label: str
     risk: float
     n_candidates: int
+    score: float | None = None
+
+    @property
+    def rank(self) -> float:
+        return self.risk if self.score is None else self.score
 
 
 def search(
@@ -264,11 +272,12 @@ class Screened:
     maint: np.ndarray
     attack: np.ndarray
 
-    def confirmed(self, i: int, simulated: float) -> float:
-        """Candidate ``i``'s risk once ``obs.simulate`` gave its own max rho."""
+    def confirmed(self, i: int, simulated: float) -> tuple[float, float]:
+        """Candidate ``i``'s (risk, score) once ``obs.simulate`` gave its own max rho."""
         maint = self.maint[i] if np.isfinite(self.maint[i]) else 0.0
         attack = self.attack[i] if np.isfinite(self.attack[i]) else 0.0
-        return float(combined_risk(simulated, maint, attack))
+        risk = float(max(simulated, maint))
+        return risk, risk + float(attack)
 
 
 def screen_candidates(
@@ -296,27 +305,28 @@ def confirm(
     loss_margin: float = 0.0,
 ) -> SearchResult | None:
     """Simulate the ``n_confirm`` best-screened candidates (then the rows the screen could not model among the
-    first ``first_k``, in order); return the best confirmed one if it beats ``baseline``.
+    first ``first_k``, in order); return the best confirmed one if its score beats ``baseline``.
 
-    A confirmed candidate's risk is its simulated max rho combined with its screened contingencies. Among those
+    A confirmed candidate's score is its simulated max rho combined with its screened contingencies. Among those
     within ``loss_margin`` of the best, the one with the lowest screened losses wins.
     """
     risk = screened.risk
     modelled = np.flatnonzero(np.isfinite(risk))
     order = modelled[np.argsort(risk[modelled], kind="stable")][: max(0, n_confirm)]
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(risk[i])]
-    picks: list[tuple[float, float, int]] = []
+    picks: list[tuple[float, float, int, float]] = []
     for i in [*order, *unmodelled]:
         value = evaluate(obs, candidates[i].action, candidates[i].label)
         if evaluate.exhausted:
             break
         if value is not None:
             losses = screened.losses[i] if np.isfinite(screened.losses[i]) else math.inf
-            picks.append((screened.confirmed(i, value), losses, int(i)))
+            risk, score = screened.confirmed(i, value)
+            picks.append((score, losses, int(i), risk))
     if not picks:
         return None
-    best_risk = min(p[0] for p in picks)
-    value, _, i = min((p for p in picks if p[0] <= best_risk + loss_margin), key=lambda p: (p[1], p[0]))
-    if baseline is not None and value >= baseline:
+    best = min(p[0] for p in picks)
+    score, _, i, risk = min((p for p in picks if p[0] <= best + loss_margin), key=lambda p: (p[1], p[0]))
+    if baseline is not None and score >= baseline:
         return None
-    return SearchResult(candidates[i].action, candidates[i].label, value, len(candidates))
+    return SearchResult(candidates[i].action, candidates[i].label, risk, len(candidates), score)
