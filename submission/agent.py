@@ -46,6 +46,7 @@ KINDS = ("do-nothing", "table", "unitary", "reconnect", "revert", "redispatch", 
 
 def action_kind(label: str) -> str:
     """The kind of a chosen action, from its label (see ``KINDS``)."""
+    label = label.removeprefix("posture:")
     if label.startswith("fallback"):
         return "fallback"
     if "shift:" in label or label.startswith("unwind"):
@@ -87,6 +88,8 @@ class SASAgent(BaseAgent):
         self.redispatch = bool(config["redispatch"])
         self.screen, self.n_confirm = screen, int(config["confirm"])
         self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
+        self.posture_rho = None if config["posture_rho"] is None else float(config["posture_rho"])
+        self.posture_margin = float(config["posture_margin"])
         self.attack_weight, self.loss_margin = float(config["attack_weight"]), float(config["loss_margin"])
         names = [str(n) for n in action_space.name_line]
         self.attack_lines = np.array([names.index(n) for n in config["attack_lines"]], dtype=np.int64)
@@ -217,15 +220,33 @@ class SASAgent(BaseAgent):
         if dn_sim is not None or not quiet:
             quiet = not rules.needs_action(obs, None if dn_sim is None else max(dn_sim, maint), self.rho_threshold)
         reconnect = [Candidate(lb, a) for lb, a in rules.reconnections(obs, asp, self.maintenance_horizon)]
-        if quiet:  # the attack lines weigh only in the search: a safe step plays what is safe now
+        if quiet:  # the attack lines weigh only in the search and the posture: a safe step plays what is safe now
             safe_plan = Contingencies(plan.lines[plan.n_attack :])
             found, dn_score = self._safe_step_screened(obs, reconnect, safe_plan), None
+            loaded = self.posture_rho is not None and float(rho.max(initial=0.0)) >= self.posture_rho
+            if found is None and loaded and dn.attack[0] > 0:
+                found = self._posture(obs, plan, float(dn.risk[0]))
         else:
             dn_score = None if dn_sim is None else dn.confirmed(0, dn_sim)[1]
             found = self._act_on_risk_screened(obs, reconnect, plan, dn_score)
         if found:
             return found.action, found.label, found.risk
         return self.do_nothing, "do-nothing", dn_sim
+
+    def _posture(self, obs: Any, plan: Contingencies, dn_score: float) -> SearchResult | None:
+        """A preventive topology: the grid is safe but loaded and an attack line is exposed. The policy's top-K
+        screened under the attack losses; the best confirmed is played when it stays below the threshold and
+        lowers the score (risk + weighted expected attack overload) by ``posture_margin``."""
+        ranking = top_k(self.policy.scores(obs), self.k)
+        table = []
+        for label, action in rules.table_candidates(obs, self.table, ranking, self.action_space):
+            index = int(label.split(":", 1)[1])
+            table.append(Candidate(label, action, index if action is self.table[index] else None))
+        found = self._confirm(obs, table, plan, dn_score - self.posture_margin)
+        if found is None or found.risk >= self.rho_threshold:
+            return None
+        found.label = f"posture:{found.label}"
+        return found
 
     def _confirm(self, obs: Any, candidates: list, plan: Contingencies, baseline: float | None, first_k: int = 0):
         if not candidates or self.evaluate.exhausted:

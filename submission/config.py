@@ -102,6 +102,8 @@ SCHEMA: dict[str, Key] = {
     "confirm": Key(3, _integer(1, 100_000), "screened candidates confirmed by obs.simulate per search"),
     "widen_rho": Key(0.0, _number(0.0, 10.0, none=True), "screen the rest of the table while the top-K leaves this"),
     "attack_weight": Key(0.0, _number(0.0, 100.0), "weight of the expected overload after an attack in the risk"),
+    "posture_rho": Key(None, _number(0.0, 10.0, none=True), "safe but loaded above this: preventive topology"),
+    "posture_margin": Key(0.05, _number(0.0, 10.0), "a preventive topology must lower the score this much"),
     "loss_margin": Key(0.0, _number(0.0, 10.0), "among candidates this close to the best risk, lowest losses win"),
     "lost_unitary_cap": Key(0, _integer(0, 100_000), "when lost: unitary topologies screened per substation"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
