@@ -108,7 +108,12 @@ class Screen:
         self._do_nothing, self._sim, self._slack_pos = action_space({}), None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
-        self._table = [self.convert(a) for a in table_actions]
+        self._table, self._args = [self.convert(a) for a in table_actions], (action_space, table_actions, parameters)
+
+    def __reduce__(self) -> tuple:
+        """Copied or pickled (an agent holding it may be), the screen is built again: lightsim2grid's objects
+        neither pickle nor copy."""
+        return (type(self).build, self._args)
 
     @classmethod
     def build(cls, action_space: Any, table_actions: list, parameters: Any = None) -> Screen | None:

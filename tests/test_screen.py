@@ -1,8 +1,10 @@
 """The batched power-flow screen (submission/screen.py, issue 8) against obs.simulate on real bundled grids."""
 
+import copy
 import json
 import logging
 import math
+import pickle
 import sys
 from types import SimpleNamespace
 
@@ -278,3 +280,11 @@ def test_benchmark_runs_and_reports_figures(tmp_path):
     assert figures["same_decision_M5"] == 1.0 and len(doc["states"]) == 1
     with pytest.raises(SystemExit):
         main(["--seeds", "100"])  # reserved seeds are refused
+
+
+def test_a_screen_copies_and_pickles_by_building_again(case14):
+    e, table, screen = case14
+    obs = stepped(e, 0, [])
+    expected = screen.score(obs, table.actions[:5], list(range(5))).risk
+    for other in (copy.deepcopy(screen), pickle.loads(pickle.dumps(screen))):
+        np.testing.assert_allclose(other.score(obs, table.actions[:5], list(range(5))).risk, expected, atol=1e-12)
