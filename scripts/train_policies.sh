@@ -1,7 +1,11 @@
 #!/usr/bin/env bash
-# Retrain the shipped policies exactly as they were trained (see each model folder's MANIFEST.json, stage "training").
+# Train the policies of the model folders (see each model folder's MANIFEST.json, stage "training").
 # Needs the tables of scripts/build_tables.sh in submission/models (they are committed). ES checkpoints every
 # iteration: after an interruption, rerun the failed train command with --resume.
+# The shipped weights.npz were trained by this script at the commit their MANIFEST.json names (6455b4a's code:
+# rollouts then played a search-only agent with K = 10, "--train-k 10 --eval-k 100"); check out that commit to
+# reproduce them bit for bit. Today the rollouts play the model folder's config exactly as it ships, so these
+# commands train the agent that ships (a different θ from the shipped one).
 # Wall times measured here (2 cores): pre-training ~2 s each, ES track 1 ~4.5 min, ES track 2 ~3 min.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -11,14 +15,14 @@ models=submission/models
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track1.npz \
   --out runs/pretrain_track1_e200/weights.npz --epochs 200
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
-  --init runs/pretrain_track1_e200/weights.npz --iterations 20 --pairs 4 --sigma 0.02 --lr 0.01 --train-k 10 \
-  --eval-k 100 --workers 2 --episode-steps 864 --validate-every 5 --validation-episodes 4 --out runs/es_track1
+  --init runs/pretrain_track1_e200/weights.npz --iterations 20 --pairs 4 --sigma 0.02 --lr 0.01 \
+  --workers 2 --episode-steps 864 --validate-every 5 --validation-episodes 4 --out runs/es_track1
 
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track2.npz \
   --out runs/pretrain_track2/weights.npz --epochs 200
 "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir "$models/l2rpn_neurips_2020_track2" \
-  --init runs/pretrain_track2/weights.npz --iterations 10 --pairs 2 --sigma 0.02 --lr 0.01 --train-k 10 \
-  --eval-k 100 --workers 0 --episode-steps 575 --validate-every 5 --validation-episodes 2 --out runs/es_track2
+  --init runs/pretrain_track2/weights.npz --iterations 10 --pairs 2 --sigma 0.02 --lr 0.01 --train-k 100 \
+  --workers 0 --episode-steps 575 --validate-every 5 --validation-episodes 2 --out runs/es_track2
 # measured: the learned K=100 agent lost full survival on track 2, so the shipped config keeps table order
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set 'policy="table-order"' --set k=null \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 0-9: learned K=100 ends scenario 002 at step 399 (x1) and 401 (x2.5), with emergency_full_table at 400 (x1); table order with K=N survives all 20 episodes"

@@ -89,6 +89,11 @@ class _State:
 class Screen:
     """Batched power flows of many candidate actions from one observation (lightsim2grid ScenarioSweep)."""
 
+    #: model a redispatch shift while a dispatch already runs, as if grid2op played it as asked (its optimiser
+    #: spreads it over other generators: rho off by 1e-3 to 5e-3). Good enough to rank shifts that simulate then
+    #: confirms; off, such rows are unsupported.
+    approximate_redispatch = False
+
     def __init__(self, action_space: Any, table_actions: list, ls: SimpleNamespace, parameters: Any) -> None:
         self._ls, self._space, cls = ls, action_space, type(action_space)
         self._kinds, self._ids = np.empty(cls.dim_topo, dtype=object), np.zeros(cls.dim_topo, dtype=np.int64)
@@ -279,7 +284,8 @@ class Screen:
         p = np.asarray(obs.gen_p, dtype=np.float64)
         room = (np.maximum(p - space.gen_max_ramp_down, space.gen_pmin) - 1e-6,
                 np.minimum(p + space.gen_max_ramp_up, space.gen_pmax) + 1e-6)  # fmt: skip
-        return np.asarray(gen_p, dtype=np.float64) + dispatch, None if dispatching else room, load_p, load_q
+        exact = not dispatching or self.approximate_redispatch
+        return np.asarray(gen_p, dtype=np.float64) + dispatch, room if exact else None, load_p, load_q
 
     def _classify(self, state: _State, rows: list[_Row | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per row: modelled, game over without a power flow; and each row's line status after it.

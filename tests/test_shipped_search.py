@@ -35,7 +35,9 @@ def test_shipped_agent_searches_at_a_critical_state(name, mix, scenario):
     agent = make_agent(e, SUBMISSION)
     action = agent.act(obs, 0.0, False)
     record = agent.step_records[-1]
-    assert agent.n_searches == 1 and record["n_simulate"] > 5, record
+    # the shipped configs screen the candidates (a batched power flow) and confirm the best few by simulate
+    assert agent.n_searches == 1 and record["n_simulate"] + record["n_screened"] > 5, record
+    assert agent.screen is not None and record["n_screened"] > 5 and record["n_simulate"] >= 2, record
     assert agent.n_fallbacks == 0 and agent.n_exceptions == 0, agent.first_traceback
     assert record["kind"] != "fallback" and record["risk_before"] >= 0.95
     _, _, _, info = e.step(action)
@@ -58,7 +60,7 @@ def ending_simulate(real):
 @pytest.mark.parametrize("cap", [1, 40])
 def test_a_lost_state_stops_at_the_simulate_cap(cap):
     e, obs = critical_state(TRACK1, None, 1)
-    agent = load_agent(e.action_space, MODELS / TRACK1, {"max_simulate_per_step": cap})
+    agent = load_agent(e.action_space, MODELS / TRACK1, {"max_simulate_per_step": cap, "screen": False})
     obs.simulate, durations = ending_simulate(obs.simulate)
     assert agent.act(obs, 0.0, False) == e.action_space({})
     assert agent.step_records[-1]["n_simulate"] == len(durations) == cap and agent.step_records[-1]["budget_spent"]
@@ -67,7 +69,7 @@ def test_a_lost_state_stops_at_the_simulate_cap(cap):
 def test_a_lost_state_returns_within_the_time_budget_plus_one_simulate():
     e, obs = critical_state(TRACK1, None, 1)
     budget_ms = 150.0
-    agent = load_agent(e.action_space, MODELS / TRACK1, {"max_ms_per_step": budget_ms})
+    agent = load_agent(e.action_space, MODELS / TRACK1, {"max_ms_per_step": budget_ms, "screen": False})
     obs.simulate, durations = ending_simulate(obs.simulate)
     start = time.perf_counter()
     agent.act(obs, 0.0, False)
@@ -76,3 +78,11 @@ def test_a_lost_state_returns_within_the_time_budget_plus_one_simulate():
     assert 5 < len(durations) < 600 and agent.step_records[-1]["budget_spent"]
     slowest_ms = 1000.0 * max(durations)
     assert elapsed_ms <= budget_ms + slowest_ms + 50.0, (elapsed_ms, slowest_ms, np.median(durations))
+
+
+def test_the_screened_search_of_a_lost_state_stays_within_the_cap():
+    e, obs = critical_state(TRACK1, None, 1)
+    agent = load_agent(e.action_space, MODELS / TRACK1, {"max_simulate_per_step": 12, "screen": True})
+    obs.simulate, durations = ending_simulate(obs.simulate)
+    agent.act(obs, 0.0, False)
+    assert len(durations) == agent.step_records[-1]["n_simulate"] <= 12 and agent.n_fallbacks == 0
