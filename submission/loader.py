@@ -95,8 +95,6 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
     screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
-    if screen is not None:
-        screen.approximate_redispatch = True  # it only ranks the shifts: simulate confirms the best
     return SASAgent(action_space, table, policy, config, limits, screen)
 
 
