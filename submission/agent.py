@@ -29,11 +29,9 @@ from .policy import MLPPolicy, TableOrderPolicy, top_k
 from .search import (
     Budget,
     Candidate,
-    Contingencies,
     Evaluator,
     Screened,
     SearchResult,
-    attack_probabilities,
     confirm,
     screen_candidates,
     search,
@@ -46,7 +44,6 @@ KINDS = ("do-nothing", "table", "unitary", "reconnect", "revert", "redispatch", 
 
 def action_kind(label: str) -> str:
     """The kind of a chosen action, from its label (see ``KINDS``)."""
-    label = label.removeprefix("posture:")
     if label.startswith("fallback"):
         return "fallback"
     if "shift:" in label or label.startswith("unwind"):
@@ -88,13 +85,7 @@ class SASAgent(BaseAgent):
         self.redispatch = bool(config["redispatch"])
         self.screen, self.n_confirm = screen, int(config["confirm"])
         self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
-        self.posture_rho = None if config["posture_rho"] is None else float(config["posture_rho"])
-        self.posture_margin = float(config["posture_margin"])
-        self.attack_weight, self.loss_margin = float(config["attack_weight"]), float(config["loss_margin"])
-        names = [str(n) for n in action_space.name_line]
-        self.attack_lines = np.array([names.index(n) for n in config["attack_lines"]], dtype=np.int64)
-        norm = config["attack_rho_normalization"] or [1.0] * len(self.attack_lines)
-        self.attack_norm = np.asarray(norm, dtype=np.float64)
+        self.loss_margin = float(config["loss_margin"])
         cap = int(config["lost_unitary_cap"])
         self.unitary = rules.UnitaryTopologies(action_space, cap) if cap and screen is not None else None
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
@@ -183,16 +174,13 @@ class SASAgent(BaseAgent):
         return found
 
     # -- the search with the screen: sources propose, the screen scores, simulate confirms, the agent picks -----
-    def _plan(self, obs: Any) -> Contingencies:
-        """The line losses to screen under: connected attack lines (weighted by the opponent's odds), then the
-        connected lines due for maintenance within the horizon."""
-        lines, odds = attack_probabilities(obs, self.attack_lines, self.attack_norm) if self.attack_weight else ([], [])
+    def _due(self, obs: Any) -> list[int]:
+        """The connected lines due for maintenance within the horizon: each candidate is screened under their loss."""
         t = np.asarray(obs.time_next_maintenance)
-        due = np.flatnonzero((t > 0) & (t <= self.maintenance_horizon) & np.asarray(obs.line_status, dtype=bool))
-        due = [int(x) for x in due if int(x) not in lines]
-        return Contingencies([*lines, *due], np.asarray(odds, dtype=np.float64), len(lines), self.attack_weight)
+        due = (t > 0) & (t <= self.maintenance_horizon) & np.asarray(obs.line_status, dtype=bool)
+        return [int(x) for x in np.flatnonzero(due)]
 
-    def _screen(self, obs: Any, candidates: list[Candidate], plan: Contingencies) -> Screened:
+    def _screen(self, obs: Any, candidates: list[Candidate], plan: list[int]) -> Screened:
         screened, rows = screen_candidates(obs, self.screen, candidates, plan, self._next_dispatch)
         self.n_screened += rows
         self.step_screened += rows
@@ -200,7 +188,7 @@ class SASAgent(BaseAgent):
 
     def _decide_screened(self, obs: Any) -> tuple[Any, str, float | None]:
         """Do-nothing is screened first; only a step the screen does not call safe pays for simulating it."""
-        asp, plan = self.action_space, self._plan(obs)
+        asp, plan = self.action_space, self._due(obs)
         self._next_dispatch = None
         if np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7):
             # under redispatch the next step's setpoints are grid2op's to compute: one simulation tells them
@@ -214,47 +202,28 @@ class SASAgent(BaseAgent):
         rho = np.asarray(obs.rho, dtype=np.float64)
         # the screen calls the step quiet: its own loading and the forecast's, maintenance included, are low
         quiet = bool(np.isfinite(dn.risk[0]) and np.all(np.isfinite(rho)) and rho.max(initial=0.0) < self.rho_threshold)
-        quiet = quiet and max(float(dn.risk[0] - dn.attack[0]), 0.0) < self.rho_threshold
+        quiet = quiet and float(dn.risk[0]) < self.rho_threshold
         if dn_sim is None and not quiet:
             dn_sim = self.evaluate(obs, self.do_nothing, "do-nothing")
         if dn_sim is not None or not quiet:
             quiet = not rules.needs_action(obs, None if dn_sim is None else max(dn_sim, maint), self.rho_threshold)
         reconnect = [Candidate(lb, a) for lb, a in rules.reconnections(obs, asp, self.maintenance_horizon)]
-        if quiet:  # the attack lines weigh only in the search and the posture: a safe step plays what is safe now
-            safe_plan = Contingencies(plan.lines[plan.n_attack :])
-            found, dn_score = self._safe_step_screened(obs, reconnect, safe_plan), None
-            loaded = self.posture_rho is not None and float(rho.max(initial=0.0)) >= self.posture_rho
-            if found is None and loaded and dn.attack[0] > 0:
-                found = self._posture(obs, plan, float(dn.risk[0]))
+        if quiet:
+            found = self._safe_step_screened(obs, reconnect, plan)
         else:
-            dn_score = None if dn_sim is None else dn.confirmed(0, dn_sim)[1]
-            found = self._act_on_risk_screened(obs, reconnect, plan, dn_score)
+            dn_risk = None if dn_sim is None else dn.confirmed(0, dn_sim)
+            found = self._act_on_risk_screened(obs, reconnect, plan, dn_risk)
         if found:
             return found.action, found.label, found.risk
         return self.do_nothing, "do-nothing", dn_sim
 
-    def _posture(self, obs: Any, plan: Contingencies, dn_score: float) -> SearchResult | None:
-        """A preventive topology: the grid is safe but loaded and an attack line is exposed. The policy's top-K
-        screened under the attack losses; the best confirmed is played when it stays below the threshold and
-        lowers the score (risk + weighted expected attack overload) by ``posture_margin``."""
-        ranking = top_k(self.policy.scores(obs), self.k)
-        table = []
-        for label, action in rules.table_candidates(obs, self.table, ranking, self.action_space):
-            index = int(label.split(":", 1)[1])
-            table.append(Candidate(label, action, index if action is self.table[index] else None))
-        found = self._confirm(obs, table, plan, dn_score - self.posture_margin)
-        if found is None or found.risk >= self.rho_threshold:
-            return None
-        found.label = f"posture:{found.label}"
-        return found
-
-    def _confirm(self, obs: Any, candidates: list, plan: Contingencies, baseline: float | None, first_k: int = 0):
+    def _confirm(self, obs: Any, candidates: list, plan: list[int], baseline: float | None, first_k: int = 0):
         if not candidates or self.evaluate.exhausted:
             return None
         screened = self._screen(obs, candidates, plan)
         return confirm(obs, candidates, screened, self.evaluate, baseline, self.n_confirm, first_k, self.loss_margin)
 
-    def _safe_step_screened(self, obs: Any, reconnect: list, plan: Contingencies) -> SearchResult | None:
+    def _safe_step_screened(self, obs: Any, reconnect: list, plan: list[int]) -> SearchResult | None:
         """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch: each screened,
         the best confirmed, played only below the threshold (the revert threshold for the last two)."""
         found = self._confirm(obs, reconnect, plan, self.rho_threshold, first_k=len(reconnect))
@@ -267,7 +236,7 @@ class SASAgent(BaseAgent):
         return found
 
     def _act_on_risk_screened(
-        self, obs: Any, reconnect: list, plan: Contingencies, dn_risk: float | None
+        self, obs: Any, reconnect: list, plan: list[int], dn_risk: float | None
     ) -> SearchResult | None:
         """Reconnections and the policy's top-K screened, the best confirmed (the rows the screen cannot model
         are simulated); while the best leaves max rho at ``widen_rho`` or above, the rest of the table the same
@@ -290,18 +259,18 @@ class SASAgent(BaseAgent):
         widen = self.widen_rho is not None and (found is None or found.risk >= self.widen_rho)
         if rest and widen and not self.evaluate.exhausted:
             # the action set leaves the grid loaded: the rest of the table (the paper's K = N)
-            found = self._confirm(obs, rest, plan, found.rank if found else dn_risk) or found
+            found = self._confirm(obs, rest, plan, found.risk if found else dn_risk) or found
         if self.unitary is not None and dn_risk is None and (found is None or found.risk >= 1.0):
             over = np.flatnonzero(np.asarray(obs.rho) >= 1.0)
             subs = rules.neighbourhood(obs, asp, over if over.size else np.array([int(np.argmax(obs.rho))]))
             unitary = [Candidate(label, action) for label, action in self.unitary.candidates(obs, subs)]
-            found = self._confirm(obs, unitary, plan, found.rank if found else None) or found
+            found = self._confirm(obs, unitary, plan, found.risk if found else None) or found
         if self.redispatch and (found is None or found.risk >= self.rho_threshold) and not self.evaluate.exhausted:
             base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if dn_risk is None else dn_risk, 0)
             found = self._shift_screened(obs, plan, base)
         return found
 
-    def _shift_screened(self, obs: Any, plan: Contingencies, base: SearchResult) -> SearchResult | None:
+    def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult) -> SearchResult | None:
         """Every single shift on top of ``base`` screened and the best confirmed; then the best-screened disjoint
         shifts combined (two, then three), screened and confirmed the same way. The lowest risk wins."""
         shifts = list(redispatch.shifts(obs, self.action_space, base))
@@ -311,13 +280,13 @@ class SASAgent(BaseAgent):
         screened = self._screen(obs, candidates, plan)
         # shifts the screen cannot model (a dispatch under way) are all simulated, as without the screen
         n = len(candidates)
-        single = confirm(obs, candidates, screened, self.evaluate, base.rank, self.n_confirm, n, self.loss_margin)
+        single = confirm(obs, candidates, screened, self.evaluate, base.risk, self.n_confirm, n, self.loss_margin)
         best = single or base
         ranked = np.where(np.isfinite(screened.risk), screened.risk, self._confirmed_risks(candidates))
         combos = redispatch.combinations(shifts, ranked, base)
         if combos:
             combined = [Candidate(label, action) for label, action in combos]
-            found = self._confirm(obs, combined, plan, best.rank, first_k=len(combined))
+            found = self._confirm(obs, combined, plan, best.risk, first_k=len(combined))
             best = found or best
         return best if math.isfinite(best.risk) else None
 

@@ -93,17 +93,9 @@ SCHEMA: dict[str, Key] = {
     "widen_when_lost": Key(False, _boolean, "search the rest of the table when do-nothing ends the game"),
     "redispatch": Key(False, _boolean, "shift generation on top of the best topology when it is not enough"),
     "attack_lines": Key([], _list_of(_text, "line names", empty=True), "lines an opponent may attack"),
-    "attack_rho_normalization": Key(
-        [],
-        _list_of(_number(0.0, 100.0, low_open=True), "positive numbers", empty=True),
-        "the opponent's rho_normalization per attack line (empty: all 1)",
-    ),
     "screen": Key(False, _boolean, "rank candidates by a batched power flow before simulating (lightsim2grid)"),
     "confirm": Key(3, _integer(1, 100_000), "screened candidates confirmed by obs.simulate per search"),
     "widen_rho": Key(0.0, _number(0.0, 10.0, none=True), "screen the rest of the table while the top-K leaves this"),
-    "attack_weight": Key(0.0, _number(0.0, 100.0), "weight of the expected overload after an attack in the risk"),
-    "posture_rho": Key(None, _number(0.0, 10.0, none=True), "safe but loaded above this: preventive topology"),
-    "posture_margin": Key(0.05, _number(0.0, 10.0), "a preventive topology must lower the score this much"),
     "loss_margin": Key(0.0, _number(0.0, 10.0), "among candidates this close to the best risk, lowest losses win"),
     "lost_unitary_cap": Key(0, _integer(0, 100_000), "when lost: unitary topologies screened per substation"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
@@ -127,11 +119,6 @@ def validate_config(config: Any, path: Path | str) -> dict:
         if why:
             problems.append(f"{name!r} must be {why}; found {value!r}")
     merged = {name: key.default for name, key in SCHEMA.items()} | config
-    norm = merged["attack_rho_normalization"]
-    if not problems and norm and len(norm) != len(merged["attack_lines"]):
-        problems.append(
-            f"'attack_rho_normalization' has {len(norm)} values for {len(merged['attack_lines'])} attack lines"
-        )
     if problems:
         raise ModelError(f"{path}: " + "; ".join(problems))
     return merged

@@ -152,18 +152,12 @@ class Evaluator:
 
 @dataclass
 class SearchResult:
-    """The chosen candidate: ``risk`` is its max rho (maintenance losses included), what thresholds read;
-    ``score`` is what candidates are compared by (``risk`` plus the weighted attack overload; None: ``risk``)."""
+    """The chosen candidate and its risk (max rho, maintenance losses included)."""
 
     action: Any
     label: str
     risk: float
     n_candidates: int
-    score: float | None = None
-
-    @property
-    def rank(self) -> float:
-        return self.risk if self.score is None else self.score
 
 
 def search(
@@ -212,86 +206,42 @@ class Candidate:
     table_index: int | None = None
 
 
-@dataclass
-class Contingencies:
-    """The line losses each candidate is screened under, and how the risk weighs them.
-
-    ``lines``: attack lines (connected) then lines due for maintenance; ``probability``: per attack line, how
-    likely the opponent is to pick it (sums to 1 over the attack lines); ``n_attack``: how many of ``lines`` are
-    attack lines; ``weight``: the risk adds ``weight`` times the expected overload (max rho above 1) after an
-    attack. A line due for maintenance is certain to go: its loss counts like the step's own loading.
-    """
-
-    lines: list[int] = field(default_factory=list)
-    probability: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    n_attack: int = 0
-    weight: float = 0.0
-
-
-def contingency_parts(contingency: np.ndarray, plan: Contingencies) -> tuple[np.ndarray, np.ndarray]:
-    """Per row: the worst max rho over the maintenance losses (0 without any), and the weighted expected attack
-    overload (``weight`` x sum over attack lines of probability x max(0, rho - 1)). Non-finite contingencies (the
-    loss diverges or splits the grid) count as :data:`LOST_CONTINGENCY_RHO`."""
+def maintenance_risk(contingency: np.ndarray) -> np.ndarray:
+    """Per row: the worst max rho over the losses of the lines due for maintenance (0 without any); a loss that
+    diverges or splits the grid counts as :data:`LOST_CONTINGENCY_RHO`."""
     cont = np.asarray(contingency, dtype=np.float64)
-    cont = np.where(np.isfinite(cont), cont, LOST_CONTINGENCY_RHO)
-    maint = cont[:, plan.n_attack :].max(axis=1) if cont.shape[1] > plan.n_attack else np.zeros(cont.shape[0])
-    attack = np.zeros(cont.shape[0])
-    if plan.n_attack and plan.weight:
-        overload = np.clip(cont[:, : plan.n_attack] - 1.0, 0.0, LOST_CONTINGENCY_RHO - 1.0)
-        attack = plan.weight * (overload @ plan.probability)
-    return maint, attack
-
-
-def combined_risk(own: Any, maint: Any, attack: Any) -> Any:
-    """The risk of SAS's search with contingencies: the worse of the step's own max rho and the loss of the lines
-    due for maintenance, plus the expected attack overload (see :func:`contingency_parts`). With neither, plain
-    max rho."""
-    return np.maximum(own, maint) + attack
-
-
-def attack_probabilities(obs: Any, lines: np.ndarray, normalization: np.ndarray) -> tuple[list[int], np.ndarray]:
-    """The connected attack lines and the opponent's odds of picking each: rho / rho_normalization, normalised
-    (grid2op's ``WeightedRandomOpponent``); uniform when every weight is zero."""
-    status = np.asarray(obs.line_status, dtype=bool)[lines]
-    live = lines[status]
-    if live.size == 0:
-        return [], np.zeros(0)
-    weight = np.asarray(obs.rho, dtype=np.float64)[live] / normalization[status]
-    weight = np.where(np.isfinite(weight) & (weight > 0), weight, 0.0)
-    total = weight.sum()
-    return [int(x) for x in live], (weight / total if total > 0 else np.full(live.size, 1.0 / live.size))
+    if cont.shape[1] == 0:
+        return np.zeros(cont.shape[0])
+    return np.where(np.isfinite(cont), cont, LOST_CONTINGENCY_RHO).max(axis=1)
 
 
 @dataclass
 class Screened:
-    """What the screen said of each candidate: combined risk (NaN: not modelled), losses (MW), and the two
-    contingency parts of :func:`contingency_parts`, kept to combine with the simulated max rho."""
+    """What the screen said of each candidate: risk (NaN: not modelled; inf: game over), losses (MW), and the
+    risk of losing the lines due for maintenance, kept to combine with the simulated max rho."""
 
     risk: np.ndarray
     losses: np.ndarray
     maint: np.ndarray
-    attack: np.ndarray
 
-    def confirmed(self, i: int, simulated: float) -> tuple[float, float]:
-        """Candidate ``i``'s (risk, score) once ``obs.simulate`` gave its own max rho."""
-        maint = self.maint[i] if np.isfinite(self.maint[i]) else 0.0
-        attack = self.attack[i] if np.isfinite(self.attack[i]) else 0.0
-        risk = float(max(simulated, maint))
-        return risk, risk + float(attack)
+    def confirmed(self, i: int, simulated: float) -> float:
+        """Candidate ``i``'s risk once ``obs.simulate`` gave its own max rho: the worse of it and maintenance's."""
+        return float(max(simulated, self.maint[i] if np.isfinite(self.maint[i]) else 0.0))
 
 
 def screen_candidates(
-    obs: Any, screen: Any, candidates: list[Candidate], plan: Contingencies, next_dispatch: np.ndarray | None = None
+    obs: Any, screen: Any, candidates: list[Candidate], due: list[int], next_dispatch: np.ndarray | None = None
 ) -> tuple[Screened, int]:
-    """One batched power flow of every candidate; (what it says per candidate, rows power-flowed).
+    """One batched power flow of every candidate, also under the loss of each line in ``due`` (maintenance
+    within the horizon, the screen's answer to the simulate-path stress test); (what it says, rows power-flowed).
 
     ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a target dispatch is set (the screen needs
     the next step's setpoints)."""
     actions, index = [c.action for c in candidates], [c.table_index for c in candidates]
-    result = screen.score(obs, actions, index, plan.lines, next_dispatch=next_dispatch)
-    maint, attack = contingency_parts(result.contingency_risk, plan)
-    risk = np.where(result.supported, combined_risk(result.risk, maint, attack), np.nan)
-    return Screened(risk, np.asarray(result.losses, np.float64), maint, attack), int(result.n_rows)
+    result = screen.score(obs, actions, index, due, next_dispatch=next_dispatch)
+    maint = maintenance_risk(result.contingency_risk)
+    risk = np.where(result.supported, np.maximum(result.risk, maint), np.nan)
+    return Screened(risk, np.asarray(result.losses, np.float64), maint), int(result.n_rows)
 
 
 def confirm(
@@ -305,28 +255,27 @@ def confirm(
     loss_margin: float = 0.0,
 ) -> SearchResult | None:
     """Simulate the ``n_confirm`` best-screened candidates (then the rows the screen could not model among the
-    first ``first_k``, in order); return the best confirmed one if its score beats ``baseline``.
+    first ``first_k``, in order); return the best confirmed one if its risk beats ``baseline``.
 
-    A confirmed candidate's score is its simulated max rho combined with its screened contingencies. Among those
-    within ``loss_margin`` of the best, the one with the lowest screened losses wins.
+    A confirmed candidate's risk is its simulated max rho, or its screened maintenance loss when that is worse.
+    Among those within ``loss_margin`` of the best, the one with the lowest screened losses wins.
     """
     risk = screened.risk
     modelled = np.flatnonzero(np.isfinite(risk))
     order = modelled[np.argsort(risk[modelled], kind="stable")][: max(0, n_confirm)]
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(risk[i])]
-    picks: list[tuple[float, float, int, float]] = []
+    picks: list[tuple[float, float, int]] = []
     for i in [*order, *unmodelled]:
         value = evaluate(obs, candidates[i].action, candidates[i].label)
         if evaluate.exhausted:
             break
         if value is not None:
             losses = screened.losses[i] if np.isfinite(screened.losses[i]) else math.inf
-            risk, score = screened.confirmed(i, value)
-            picks.append((score, losses, int(i), risk))
+            picks.append((screened.confirmed(i, value), losses, int(i)))
     if not picks:
         return None
     best = min(p[0] for p in picks)
-    score, _, i, risk = min((p for p in picks if p[0] <= best + loss_margin), key=lambda p: (p[1], p[0]))
-    if baseline is not None and score >= baseline:
+    risk, _, i = min((p for p in picks if p[0] <= best + loss_margin), key=lambda p: (p[1], p[0]))
+    if baseline is not None and risk >= baseline:
         return None
-    return SearchResult(candidates[i].action, candidates[i].label, risk, len(candidates), score)
+    return SearchResult(candidates[i].action, candidates[i].label, risk, len(candidates))

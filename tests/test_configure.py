@@ -45,5 +45,5 @@ def test_from_env_reads_the_opponent(tmp_path):
     shutil.copytree(MODELS / "l2rpn_case14_sandbox", model)
     assert main(["--model-dir", str(model), "--from-env", "l2rpn_neurips_2020_track1"]) == 0
     config = json.loads((model / "config.json").read_text())
-    assert len(config["attack_lines"]) == 10 and len(config["attack_rho_normalization"]) == 10
+    assert len(config["attack_lines"]) == 10
     assert "62_63_160" in config["attack_lines"]

@@ -7,16 +7,14 @@ import numpy as np
 import pytest
 
 from submission.search import (
+    LOST_CONTINGENCY_RHO,
     STRESS_FAILURE_RISK,
     Budget,
     Candidate,
-    Contingencies,
     Evaluator,
     Screened,
-    attack_probabilities,
-    combined_risk,
     confirm,
-    contingency_parts,
+    maintenance_risk,
     risk,
     search,
     simulated_risk,
@@ -174,34 +172,15 @@ def test_a_raising_simulate_is_counted_with_its_traceback():
 
 
 # -- screen -> confirm ------------------------------------------------------------------------------------------
-def plan(n_attack=2, weight=0.5, probability=(0.75, 0.25), n_maint=1):
-    return Contingencies(list(range(n_attack + n_maint)), np.asarray(probability[:n_attack]), n_attack, weight)
+def test_maintenance_risk_is_the_worst_loss_and_a_split_counts_high():
+    cont = np.array([[1.2, 0.9], [np.inf, 0.5]])
+    assert maintenance_risk(cont) == pytest.approx([1.2, LOST_CONTINGENCY_RHO])
+    assert maintenance_risk(np.zeros((2, 0))) == pytest.approx([0.0, 0.0])
 
 
-def test_contingency_parts_by_hand():
-    cont = np.array([[1.2, 0.9, 1.1], [np.inf, 1.4, 0.5]])
-    maint, attack = contingency_parts(cont, plan())
-    assert maint == pytest.approx([1.1, 0.5])
-    # row 0: 0.5 * (0.75 * 0.2 + 0.25 * 0); row 1: 0.5 * (0.75 * (3 - 1) + 0.25 * 0.4)
-    assert attack == pytest.approx([0.075, 0.8])
-    assert combined_risk(np.array([0.9, 0.95]), maint, attack) == pytest.approx([1.175, 1.75])
-
-
-def test_without_contingencies_the_risk_is_max_rho():
-    maint, attack = contingency_parts(np.zeros((2, 0)), Contingencies())
-    assert combined_risk(np.array([0.9, 1.1]), maint, attack) == pytest.approx([0.9, 1.1])
-
-
-def test_attack_odds_follow_rho_over_normalisation_among_connected_lines():
-    obs = SimpleNamespace(rho=np.array([0.3, 0.9, 0.6, 0.2]), line_status=np.array([True, True, False, True]))
-    lines, odds = attack_probabilities(obs, np.array([1, 2, 3]), np.array([0.45, 0.6, 0.2]))
-    assert lines == [1, 3] and odds == pytest.approx([2 / 3, 1 / 3])  # 0.9 / 0.45 = 2, 0.2 / 0.2 = 1
-
-
-def screened(risk, losses=None, attack=None):
+def screened(risk, losses=None, maint=None):
     n = len(risk)
-    return Screened(np.asarray(risk, float), np.asarray(losses or [0.0] * n, float), np.zeros(n),
-                    np.asarray(attack or [0.0] * n, float))  # fmt: skip
+    return Screened(np.asarray(risk, float), np.asarray(losses or [0.0] * n, float), np.asarray(maint or [0.0] * n))
 
 
 def test_confirm_simulates_the_best_screened_and_the_unmodelled_of_the_top_k():
@@ -213,12 +192,12 @@ def test_confirm_simulates_the_best_screened_and_the_unmodelled_of_the_top_k():
     assert obs.calls == ["c", "a", "b"] and found.label == "c" and found.risk == pytest.approx(0.7)
 
 
-def test_confirmed_risk_keeps_the_screened_attack_part_and_must_beat_the_baseline():
+def test_confirmed_risk_keeps_the_screened_maintenance_loss_and_must_beat_the_baseline():
     obs = FakeObs({"a": ([0.8], False, ok_info()), "b": ([0.85], False, ok_info())})
     cands = [Candidate("a", "a"), Candidate("b", "b")]
-    found = confirm(obs, cands, screened([0.8, 0.85], attack=[0.2, 0.0]), Evaluator(), 1.5, 2, 0)
+    found = confirm(obs, cands, screened([0.9, 0.85], maint=[0.9, 0.0]), Evaluator(), 1.5, 2, 0)
     assert found.label == "b" and found.risk == pytest.approx(0.85)
-    assert confirm(obs, cands, screened([0.8, 0.85], attack=[0.2, 0.0]), Evaluator(), 0.85, 2, 0) is None
+    assert confirm(obs, cands, screened([0.9, 0.85], maint=[0.9, 0.0]), Evaluator(), 0.85, 2, 0) is None
 
 
 def test_loss_margin_prefers_lower_losses_among_near_best():

@@ -6,8 +6,7 @@
 Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``, ``'"table-order"'``); only keys of the submission's
 config schema (``submission/config.py``) are accepted, and the result is validated before it is written.
 ``--unset KEY`` removes a key (the default applies). ``--from-env NAME`` sets the keys that are facts of the
-environment rather than choices: the lines its opponent attacks (``attack_lines``) and how it weighs them
-(``attack_rho_normalization``).
+environment rather than choices: the lines its opponent attacks (``attack_lines``).
 """
 
 from __future__ import annotations
@@ -34,15 +33,13 @@ def parse_setting(text: str) -> tuple[str, object]:
 
 
 def env_settings(name: str) -> dict:
-    """``attack_lines`` and their ``attack_rho_normalization`` (the opponent's weights) read from the environment
-    ``name`` (the same in each mix of a multimix)."""
+    """``attack_lines`` read from the environment ``name`` (the same in each mix of a multimix)."""
     from training.scenarios import make_env, mixes
 
     settings: dict = {}
     for mix in mixes(make_env(name)).values():
         lines = list(mix.get_kwargs().get("kwargs_opponent", {}).get("lines_attacked", []) or [])
-        norm = list(mix.get_kwargs().get("kwargs_opponent", {}).get("rho_normalization", []) or [])
-        found = {"attack_lines": [str(n) for n in lines], "attack_rho_normalization": [float(x) for x in norm]}
+        found = {"attack_lines": [str(n) for n in lines]}
         if settings and found != settings:
             raise ValueError(f"the mixes of {name} differ in {sorted(k for k in found if found[k] != settings[k])}")
         settings = found
@@ -63,9 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model-dir", type=Path, required=True, help="model folder holding config.json")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config key to set (repeatable)")
     p.add_argument("--unset", action="append", default=[], metavar="KEY", help="a config key to remove (repeatable)")
-    p.add_argument(
-        "--from-env", metavar="NAME", help="also set attack_lines and attack_rho_normalization from this env"
-    )
+    p.add_argument("--from-env", metavar="NAME", help="also set attack_lines from this env")
     p.add_argument("--why", default="", help="the measurement behind the change, kept in MANIFEST.json")
     ns = p.parse_args(argv)
     path = ns.model_dir / "config.json"
