@@ -116,22 +116,27 @@ def neighbourhood(obs: Any, action_space: Any, lines: np.ndarray) -> list[int]:
 
 
 class UnitaryTopologies:
-    """Every unitary topology of a substation (grid2op's ``get_all_unitary_topologies_set``), built on first use
-    and kept; substations with more than ``cap`` configurations are sampled (the same ``cap`` every time)."""
+    """Every unitary topology of each substation with at most ``max_elements`` elements (grid2op's
+    ``get_all_unitary_topologies_set``), enumerated once when the agent is built, never during an episode (a
+    substation of 16 elements has 32,767 of them); substations with more than ``cap`` configurations are sampled
+    (the same ``cap`` every time)."""
 
-    def __init__(self, action_space: Any, cap: int) -> None:
+    def __init__(self, action_space: Any, cap: int, max_elements: int = 12) -> None:
         self.space, self.cap, self.slices = action_space, int(cap), sub_slices(np.asarray(action_space.sub_info))
         self._targets: dict[int, list[np.ndarray]] = {}
+        for sub, n in enumerate(np.asarray(action_space.sub_info)):
+            if n <= max_elements:
+                self._targets[sub] = self._enumerate(sub)
+
+    def _enumerate(self, sub: int) -> list[np.ndarray]:
+        every = self.space.get_all_unitary_topologies_set(self.space, sub_id=sub)
+        if len(every) > self.cap:
+            rng = np.random.default_rng(sub)
+            every = [every[i] for i in sorted(rng.choice(len(every), size=self.cap, replace=False))]
+        return [np.asarray(a.set_bus)[self.slices[sub]].astype(np.int64) for a in every]
 
     def targets(self, sub: int) -> list[np.ndarray]:
-        if sub not in self._targets:
-            space = self.space
-            every = space.get_all_unitary_topologies_set(space, sub_id=sub)
-            if len(every) > self.cap:
-                rng = np.random.default_rng(sub)
-                every = [every[i] for i in sorted(rng.choice(len(every), size=self.cap, replace=False))]
-            self._targets[sub] = [np.asarray(a.set_bus)[self.slices[sub]].astype(np.int64) for a in every]
-        return self._targets[sub]
+        return self._targets.get(sub, [])
 
     def candidates(self, obs: Any, subs: list[int]) -> Iterator[tuple[str, Any]]:
         """The unitary topologies of ``subs``, pre-filtered like table actions."""

@@ -116,6 +116,7 @@ class Report:
     ambiguous: int = 0
     uncounted: int = 0
     act_ms: list = field(default_factory=list)
+    slowest: str = ""
     budget_ms: float = 0.0
     failures: list = field(default_factory=list)
 
@@ -124,7 +125,7 @@ class Report:
         return {
             "cases": self.cases, "exceptions": self.exceptions, "illegal": self.illegal,
             "ambiguous": self.ambiguous, "uncounted": self.uncounted, "act_p50_ms": float(np.median(ms)),
-            "act_max_ms": float(ms.max()), "budget_ms": self.budget_ms, "failures": self.failures[:10],
+            "act_max_ms": float(ms.max()), "slowest": self.slowest, "budget_ms": self.budget_ms, "failures": self.failures[:10],
         }  # fmt: skip
 
 
@@ -147,7 +148,10 @@ def one_case(report: Report, agents: dict, rng: np.random.Generator) -> None:
     try:
         start = time.perf_counter()
         action = agent.act(broken, 0.0, False)
-        report.act_ms.append((time.perf_counter() - start) * 1000.0)
+        ms = (time.perf_counter() - start) * 1000.0
+        if ms > max(report.act_ms, default=0.0):
+            report.slowest = f"{name}/{config} {kinds}: {agent.last_label}"
+        report.act_ms.append(ms)
     except Exception as exc:  # the one thing that must never happen
         report.exceptions += 1
         report.failures.append(f"{name}/{config} {kinds}: act raised {exc!r}")
