@@ -125,7 +125,8 @@ class Report:
         return {
             "cases": self.cases, "exceptions": self.exceptions, "illegal": self.illegal,
             "ambiguous": self.ambiguous, "uncounted": self.uncounted, "act_p50_ms": float(np.median(ms)),
-            "act_max_ms": float(ms.max()), "slowest": self.slowest, "budget_ms": self.budget_ms, "failures": self.failures[:10],
+            "act_max_ms": float(ms.max()), "slowest": self.slowest, "budget_ms": self.budget_ms,
+            "failures": self.failures[:10],
         }  # fmt: skip
 
 
