@@ -60,13 +60,14 @@ class Budget:
     def elapsed_ms(self) -> float:
         return (time.perf_counter() - self.started) * 1000.0
 
-    def left(self) -> bool:
-        """True while another simulate call fits in the step's (and the episode's) budget."""
+    def left(self, overtime: bool = False) -> bool:
+        """True while another simulate call fits in the step's (and the episode's) budget; ``overtime`` ignores
+        the time limit (never the call limits, which the environment may enforce)."""
         if self.max_calls is not None and self.calls >= self.max_calls:
             return False
         if self.calls_left_in_episode is not None and self.calls_left_in_episode <= 0:
             return False
-        return self.max_ms is None or self.elapsed_ms() < self.max_ms
+        return overtime or self.max_ms is None or self.elapsed_ms() < self.max_ms
 
     def spend(self) -> None:
         self.calls += 1
@@ -96,25 +97,34 @@ class Evaluator:
     best_label: str = ""
     last_obs: Any = None
     step_risks: dict = field(default_factory=dict)
+    overtime_left: bool = True
 
     def start_step(self, stress: Any = None) -> None:
         """Forget the previous step's best candidate, restart the step's budget, set this step's stress test."""
         self.stress, self.best_risk, self.best_action, self.exhausted = stress, math.inf, None, False
-        self.last_obs, self.step_risks = None, {}
+        self.last_obs, self.step_risks, self.overtime_left = None, {}, True
         self.budget.start_step()
 
-    def __call__(self, obs: Any, action: Any, label: str = "") -> float | None:
-        """The candidate's risk, or None when it is dropped or the budget is spent (then ``exhausted`` is set)."""
-        value = self._evaluate(obs, action)
+    def __call__(self, obs: Any, action: Any, label: str = "", overtime: bool = False) -> float | None:
+        """The candidate's risk, or None when it is dropped or the budget is spent (then ``exhausted`` is set).
+
+        ``overtime``: if the step's time is spent, still simulate this one candidate (once per step): a screen
+        that took the whole budget must not leave the step with nothing confirmed."""
+        if overtime and self.overtime_left and not self.budget.left() and self.budget.left(overtime=True):
+            self.overtime_left, self.exhausted = False, False
+            value = self._evaluate(obs, action, overtime=True)
+            self.exhausted = True
+        else:
+            value = self._evaluate(obs, action)
         if label and not self.exhausted:
             self.step_risks[label] = math.inf if value is None else value
         if value is not None and value < self.best_risk:
             self.best_risk, self.best_action, self.best_label = value, action, label
         return value
 
-    def simulate(self, obs: Any, action: Any) -> tuple[Any, bool, dict] | None:
+    def simulate(self, obs: Any, action: Any, overtime: bool = False) -> tuple[Any, bool, dict] | None:
         """One counted ``obs.simulate``; None when the budget is spent or the simulation raised."""
-        if not self.budget.left():
+        if not self.budget.left(overtime):
             self.exhausted = True
             return None
         self.budget.spend()
@@ -129,8 +139,8 @@ class Evaluator:
             return None
         return sim_obs, bool(done), info
 
-    def _evaluate(self, obs: Any, action: Any) -> float | None:
-        result = self.simulate(obs, action)
+    def _evaluate(self, obs: Any, action: Any, overtime: bool = False) -> float | None:
+        result = self.simulate(obs, action, overtime)
         self.last_obs = None if result is None else result[0]
         if result is None or result[1] or rejected(result[2]):
             return None
@@ -266,12 +276,12 @@ def confirm(
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(risk[i])]
     picks: list[tuple[float, float, int]] = []
     for i in [*order, *unmodelled]:
-        value = evaluate(obs, candidates[i].action, candidates[i].label)
-        if evaluate.exhausted:
-            break
+        value = evaluate(obs, candidates[i].action, candidates[i].label, overtime=not picks)
         if value is not None:
             losses = screened.losses[i] if np.isfinite(screened.losses[i]) else math.inf
             picks.append((screened.confirmed(i, value), losses, int(i)))
+        if evaluate.exhausted:
+            break
     if not picks:
         return None
     best = min(p[0] for p in picks)

@@ -206,3 +206,16 @@ def test_loss_margin_prefers_lower_losses_among_near_best():
     info = screened([0.80, 0.81, 0.9], losses=[30.0, 20.0, 10.0])
     assert confirm(obs, cands, info, Evaluator(), None, 3, 0, loss_margin=0.0).label == "a"
     assert confirm(obs, cands, info, Evaluator(), None, 3, 0, loss_margin=0.02).label == "b"
+
+
+def test_a_screen_that_spent_the_time_still_gets_one_confirmation():
+    obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("ab", [0.7, 0.6], strict=True)})
+    ev = Evaluator(Budget(max_ms=1.0))
+    ev.start_step()
+    ev.budget.started -= 1.0  # the screen took the whole budget
+    found = confirm(obs, [Candidate("a", "a"), Candidate("b", "b")], screened([0.7, 0.6]), ev, 1.0, 2, 0)
+    assert found.label == "b" and obs.calls == ["b"] and ev.exhausted
+    assert ev(obs, "a", "a", overtime=True) is None and obs.calls == ["b"]  # once per step
+    ev = Evaluator(Budget(max_calls=0, max_ms=1.0))  # the call limits are never exceeded
+    ev.start_step()
+    assert confirm(obs, [Candidate("a", "a")], screened([0.7]), ev, 1.0, 1, 0) is None
