@@ -154,7 +154,9 @@ def run_source(name: str, args: argparse.Namespace, quota: int) -> list[dict]:
     if args.policy == "agent":
         from submission.loader import find_model, load_agent
 
-        agent = load_agent(env.action_space, find_model(env.action_space, ROOT / "submission"))
+        agent = load_agent(
+            env.action_space, find_model(env.action_space, ROOT / "submission"), parameters=env.parameters
+        )
     records = []
     for seed, obs in episodes(env, args, agent):
         records.append({"source": name, "seed": seed, "step": int(obs.current_step), "build_s": build_s,

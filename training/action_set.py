@@ -141,7 +141,7 @@ def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
     env.set_id(episode % len(env.chronics_handler.subpaths))
     env.seed(seed)
     obs = env.reset()
-    agent = load_agent(asp, Path(args.collector_model)) if args.collector_model else None
+    agent = load_agent(asp, Path(args.collector_model), parameters=env.parameters) if args.collector_model else None
     records, done, step, info, previous = [], False, 0, {}, None
     do_nothing = asp({})
     while not done and (args.max_steps < 0 or step < args.max_steps):
