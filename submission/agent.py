@@ -1,9 +1,12 @@
 """SASAgent: the grid2op agent of SAS (paper section 4.1, Algorithm "search with the action set").
 
-``act()`` reads as the algorithm: is the grid safe? → safety rules (reconnect, revert) → the policy's top-K of
-the action table → simulate-and-pick search → optionally, generation shifts on top of the best topology when it
-leaves the grid above the threshold (config ``"redispatch"``) → do-nothing fallback. Every simulation of a step
-draws on one budget (``max_simulate_per_step``, ``max_ms_per_step`` and the environment's own simulate limits).
+``act()`` reads as the algorithm: is the grid safe? → candidate sources (reconnections and reverts from the safety
+rules, the policy's top-K of the action table, generation shifts on top of the best topology when it leaves the
+grid above the threshold, unitary topologies near the overloaded lines when the grid is lost) → with the screen
+(config ``"screen"``, lightsim2grid): one batched power flow ranks them and ``obs.simulate`` confirms the best
+``"confirm"``; without it, each is simulated (the paper's search) → the minimum risk if it beats do-nothing →
+fallback. Every simulation of a step draws on one budget (``max_simulate_per_step``, ``max_ms_per_step`` and the
+environment's own simulate limits).
 
 It never raises during an episode, and never fails silently either: an exception inside ``act()`` is logged with
 its traceback (the first of each episode in full), counted in ``n_exceptions``, and the step falls back to the
