@@ -270,7 +270,13 @@ class SASAgent(BaseAgent):
             found = self._confirm(obs, unitary, plan, found.risk if found else None) or found
         if self.redispatch and (found is None or found.risk >= self.rho_threshold) and not self.evaluate.exhausted:
             base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if dn_risk is None else dn_risk, 0)
-            found = self._shift_screened(obs, plan, base)
+            # lost (do-nothing ends the game): rank shifts under a running dispatch approximately rather than
+            # simulate them all; elsewhere they are simulated (approximate ranking lost on validation there)
+            self.screen.approximate_redispatch = dn_risk is None
+            try:
+                found = self._shift_screened(obs, plan, base)
+            finally:
+                self.screen.approximate_redispatch = False
         return found
 
     def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult) -> SearchResult | None:
