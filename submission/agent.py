@@ -248,13 +248,13 @@ class SASAgent(BaseAgent):
         asp = self.action_space
         self.n_searches += 1
         ranking = top_k(self.policy.scores(obs), len(self.table))
-        table = []
+        top = set(int(i) for i in ranking[: self.k])
+        first, rest = list(reconnect), []
         for label, action in rules.table_candidates(obs, self.table, ranking, asp):
             index = int(label.split(":", 1)[1])
-            table.append(Candidate(label, action, index if action is self.table[index] else None))
-        top = set(int(i) for i in ranking[: self.k])
-        first = reconnect + [c for c in table if int(c.label.split(":", 1)[1]) in top]
-        rest = [c for c in table if int(c.label.split(":", 1)[1]) not in top]
+            # a stripped action (disconnected elements) is not the table's: the screen converts it anew
+            candidate = Candidate(label, action, index if action is self.table[index] else None)
+            (first if index in top else rest).append(candidate)
         n_top = len(first)  # the rows the screen cannot model are simulated only among these
         if self.widen_rho is not None and self.widen_rho <= 0:  # the whole table at once
             first, rest = first + rest, []
