@@ -292,7 +292,7 @@ class SASAgent(BaseAgent):
         single = confirm(obs, candidates, screened, self.evaluate, base.risk, self.n_confirm, n, self.loss_margin)
         best = single or base
         ranked = np.where(np.isfinite(screened.risk), screened.risk, self._confirmed_risks(candidates))
-        combos = redispatch.combinations(shifts, ranked, base)
+        combos = redispatch.combinations(shifts, ranked)
         if combos:
             combined = [Candidate(label, action) for label, action in combos]
             found = self._confirm(obs, combined, plan, best.risk, first_k=len(combined))

@@ -62,26 +62,20 @@ def shift_generation(obs: Any, action_space: Any, base: SearchResult, evaluate: 
         return base if math.isfinite(base.risk) else None
     scored.sort(key=lambda item: item[0])
     best = SearchResult(scored[0][2], scored[0][1], scored[0][0], len(scored))
-    used, combined, labels = set(scored[0][3]), scored[0][2], [scored[0][1]]
-    for _, label, action, pair in scored[1:]:
+    ranked = [(label, action, pair) for _, label, action, pair in scored]
+    for label, combined in combinations(ranked, np.arange(len(ranked), dtype=np.float64)):
+        value = evaluate(obs, combined, label)
         if evaluate.exhausted:
             break
-        if used & set(pair):
-            continue
-        used |= set(pair)
-        combined = combined + action
-        labels.append(label.rsplit("+", 1)[1])
-        value = evaluate(obs, combined, "+".join(labels))
         if value is not None and value < best.risk:
-            best = SearchResult(combined, "+".join(labels), value, len(scored))
-        if len(labels) == MAX_COMBINED:
-            break
+            best = SearchResult(combined, label, value, len(scored))
     return best
 
 
-def combinations(shifts: list, screened: np.ndarray, base: SearchResult) -> list[tuple[str, Any]]:
-    """The best-screened disjoint shifts (no generator in two), combined: the best two, then the best three."""
-    order = [i for i in np.argsort(screened, kind="stable") if np.isfinite(screened[i])]
+def combinations(shifts: list, ranks: np.ndarray) -> list[tuple[str, Any]]:
+    """The best-ranked disjoint shifts (no generator in two; lower rank is better, non-finite ranks are left
+    out), combined: the best two, then the best three. ``shifts`` are :func:`shifts`'s triples."""
+    order = [i for i in np.argsort(ranks, kind="stable") if np.isfinite(ranks[i])]
     used: set[int] = set()
     chosen = []
     for i in order:

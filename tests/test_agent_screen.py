@@ -103,7 +103,6 @@ def test_confirm_bounds_the_simulations_of_a_search(confirm):
 
 
 def test_combinations_join_the_best_disjoint_shifts():
-    from types import SimpleNamespace
 
     from submission.redispatch import combinations
 
@@ -114,10 +113,10 @@ def test_combinations_join_the_best_disjoint_shifts():
     shifts = [(f"base+shift:{p}", Act(p), pair) for p, pair in [("ab", (0, 1)), ("ac", (0, 2)), ("cd", (2, 3)),
                                                                     ("ef", (4, 5)), ("gh", (6, 7))]]  # fmt: skip
     screened = np.array([0.9, 0.8, 0.85, np.nan, 0.95])  # best: ac, then cd (shares 2: skipped), ab (shares 0), gh
-    combos = combinations(shifts, screened, SimpleNamespace(label="base"))
+    combos = combinations(shifts, screened)
     assert [label for label, _ in combos] == ["base+shift:ac+shift:gh"]
     screened = np.array([0.9, 0.8, 0.7, 0.6, 0.95])  # ef, cd, ab (disjoint), then stop at three
-    combos = combinations(shifts, screened, SimpleNamespace(label="base"))
+    combos = combinations(shifts, screened)
     assert [a for _, a in combos] == ["ef&cd", "ef&cd&ab"]
 
 
