@@ -29,3 +29,8 @@ models=submission/models
 # measured on validation seeds 50000-50009 (README, "Corrective redispatch"): redispatch and widen_when_lost help track 1
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set redispatch=true --set widen_when_lost=true \
   --why "evaluate.py --seeds 50000-50009 (validation): no redispatch 69.33, redispatch 73.63, redispatch + widen_when_lost 73.70 (redispatch + emergency_full_table 67.59, + islanding check 70.37, + preventive n1 shifts 53.3-63.8: not kept). Seeds 0-9 with this config: 61.21 -> 61.34, every episode beyond do-nothing"
+# measured on validation seeds (README, "How the screened search was chosen" and "Track 2"): the screened search
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set screen=true --set confirm=3 --set widen_rho=1.0 \
+  --why "evaluate.py --seeds 50000-50009 (validation): simulate-only 73.66 (3.76 simulate/step); screened, top-K first then the rest while max rho >= 1, confirm 3: 73.67 (1.03 simulate/step); whole table at once 70.45; attack-weighted risk 66.20; posture 59.92"
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set screen=true --set confirm=3 --set loss_margin=0.02 \
+  --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; the same episodes as seeds 0-9, no opponent): screen + confirm 3 73.85, + loss_margin 0.02 73.99; every episode to 575"
