@@ -205,6 +205,9 @@ def simulated_risk(obs: Any, action: Any) -> float | None:
 # ---------------------------------------------------------------------------------------------------------------
 #: a contingency that diverges or splits the grid counts as this loading
 LOST_CONTINGENCY_RHO = 3.0
+#: a screened candidate whose risk is this much above the baseline it must beat is not simulated: the screen
+#: reproduces simulate's max rho to ~1e-6 on the rows it models (benchmarks/screen.py), so it could not win
+SCREEN_SKIP_MARGIN = 0.05
 
 
 @dataclass
@@ -264,8 +267,9 @@ def confirm(
     first_k: int,
     loss_margin: float = 0.0,
 ) -> SearchResult | None:
-    """Simulate the ``n_confirm`` best-screened candidates (then the rows the screen could not model among the
-    first ``first_k``, in order); return the best confirmed one if its risk beats ``baseline``.
+    """Simulate the ``n_confirm`` best-screened candidates (those the screen shows losing to ``baseline`` by
+    :data:`SCREEN_SKIP_MARGIN` or more excepted; then the rows the screen could not model among the first
+    ``first_k``, in order); return the best confirmed one if its risk beats ``baseline``.
 
     A confirmed candidate's risk is its simulated max rho, or its screened maintenance loss when that is worse.
     Among those within ``loss_margin`` of the best, the one with the lowest screened losses wins.
@@ -273,6 +277,8 @@ def confirm(
     risk = screened.risk
     modelled = np.flatnonzero(np.isfinite(risk))
     order = modelled[np.argsort(risk[modelled], kind="stable")][: max(0, n_confirm)]
+    if baseline is not None:  # what the screen already shows losing to the baseline is not simulated
+        order = order[risk[order] < baseline + SCREEN_SKIP_MARGIN]
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(risk[i])]
     picks: list[tuple[float, float, int]] = []
     for i in [*order, *unmodelled]:

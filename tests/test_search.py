@@ -219,3 +219,16 @@ def test_a_screen_that_spent_the_time_still_gets_one_confirmation():
     ev = Evaluator(Budget(max_calls=0, max_ms=1.0))  # the call limits are never exceeded
     ev.start_step()
     assert confirm(obs, [Candidate("a", "a")], screened([0.7]), ev, 1.0, 1, 0) is None
+
+
+def test_confirm_does_not_simulate_what_the_screen_shows_losing_to_the_baseline():
+    obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abc", [0.97, 1.2, 0.5], strict=True)})
+    cands = [Candidate(x, x) for x in "abc"]
+    # baseline 1.0: a (0.97) may win, b (1.2) cannot, c is not modelled and is among the first 3: simulated
+    found = confirm(obs, cands, screened([0.97, 1.2, np.nan]), Evaluator(), 1.0, 3, 3)
+    assert obs.calls == ["a", "c"] and found.label == "c"
+    obs.calls.clear()
+    assert confirm(obs, cands[:2], screened([1.2, 1.3]), Evaluator(), 1.0, 3, 0) is None and obs.calls == []
+    # no baseline (do-nothing ends the game): every one of the best screened is simulated
+    assert confirm(obs, cands[:2], screened([1.2, 1.3]), Evaluator(), None, 3, 0).label == "a"
+    assert obs.calls == ["a", "b"]
