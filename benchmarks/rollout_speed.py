@@ -27,9 +27,10 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from submission.loader import read_config  # noqa: E402
+from training.episodes import draw_specs  # noqa: E402
 from training.es import SharedNoiseTable  # noqa: E402
 from training.scenarios import TRAIN_SEED_START, VALIDATION_SEED_START, make_env  # noqa: E402
-from training.train import draw_specs, observation_features  # noqa: E402
+from training.train import observation_features  # noqa: E402
 from training.workers import RayPool, scenario_counts  # noqa: E402
 
 

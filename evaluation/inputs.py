@@ -84,19 +84,12 @@ def env_sources(name: str, mix: str | None) -> list[tuple[str | None, Path]]:
 
 
 def open_named_env(name: str) -> Any:
-    """A folder path, a bundled test env (``test=True``), or a full dataset already downloaded."""
-    import grid2op
-
-    if Path(name).exists():
-        return make_env(Path(name).resolve())
-    if name in grid2op.list_available_test_env():
-        return make_env(name, test=True)
-    if (Path(grid2op.get_current_local_dir()) / name).is_dir():
-        return make_env(name)
-    raise UserError(
-        f"unknown environment {name!r}: not a folder, not a bundled test env "
-        f"({', '.join(grid2op.list_available_test_env())}), and not downloaded to {grid2op.get_current_local_dir()}"
-    )
+    """A folder path, a full dataset already downloaded, or a bundled test env (``scenarios.resolve_dataset``)."""
+    try:
+        source, test = scenarios.resolve_dataset(name)
+    except scenarios.DatasetError as exc:
+        raise UserError(str(exc)) from None
+    return make_env(source, test=test)
 
 
 def private_env(source: Path, workdir: Path) -> Any:

@@ -126,7 +126,7 @@ def test_training_seeds_warn(capsys: pytest.CaptureFixture) -> None:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--env", "no_such_env"], "unknown environment"),
+        (["--env", "no_such_env"], "unknown dataset"),
         (["--env", ENV, "--submission", "/nonexistent/submission"], "no submission package"),
         (["--env", ENV, "--mix", "x1"], "not a multi-mix"),
         (["--env", ENV, "--max-step", "0"], "--max-step"),

@@ -8,6 +8,7 @@ ships K = 3, which the rollouts play as shipped (no ``--train-k``). The Ray test
 import csv
 import json
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -16,12 +17,12 @@ from helpers import MODELS, env
 from submission.features import extract
 from submission.loader import load_agent, read_config
 from submission.policy import load_params
-from training import artifacts
+from training import artifacts, episodes
 from training import train as tr
 from training.artifacts import LOG_FIELDS, load_checkpoint
 from training.es import SharedNoiseTable
 from training.model import PolicyNet, params_to_flat
-from training.workers import EpisodeSpec, RolloutWorker, loss_fraction
+from training.workers import EpisodeSpec, RolloutWorker, cost_fraction
 
 GRID = "l2rpn_case14_sandbox"
 TINY = ["--env", GRID, "--pairs", "2", "--episode-steps", "30", "--hidden", "8", "8", "8"]
@@ -208,22 +209,70 @@ def test_worker_mirrored_pair_at_zero_sigma_equals_validation(tmp_path):
     assert worker.speed()["env_steps"] == 60 and worker.speed()["rollout_s"] > 0
 
 
-def test_loss_fraction():
+def test_cost_fraction_counts_losses_and_redispatch():
     class Obs:
         gen_p = np.array([60.0, 42.0])
         load_p = np.array([50.0, 50.0])
+        actual_dispatch = np.array([3.0, -3.0])
 
-    assert loss_fraction(Obs) == pytest.approx(0.02)
+    assert cost_fraction(Obs) == pytest.approx(0.08)  # (2 MW losses + 6 MW redispatched) / 100 MW
     Obs.load_p = np.zeros(2)
-    assert loss_fraction(Obs) == 0.0
+    assert cost_fraction(Obs) == 0.0
 
 
 def test_draw_specs_respect_seed_ranges():
     rng = np.random.default_rng(0)
-    specs = tr.draw_specs(rng, {None: (3, 575)}, 50, 30, 10000, 50000)
+    specs = episodes.draw_specs(rng, {None: (3, 575)}, 50, 30, 10000, 50000)
     assert all(0 <= s.scenario < 3 and 10000 <= s.seed < 50000 and 0 <= s.start <= 545 for s in specs)
-    val = tr.validation_specs({None: (3, 575)}, 4, 30)
-    assert [s.seed for s in val] == [50000, 50001, 50002, 50003] and val == tr.validation_specs({None: (3, 575)}, 4, 30)
+    val = episodes.random_validation_specs({None: (3, 575)}, 4, 30)
+    assert [s.seed for s in val] == [50000, 50001, 50002, 50003]
+    assert val == episodes.random_validation_specs({None: (3, 575)}, 4, 30)
+
+
+def test_harvest_keeps_the_first_draws_with_a_moment_in_order():
+    draws = [EpisodeSpec(0, 10000 + i, 0, 288) for i in range(10)]
+    moment = {10001: 3, 10002: None, 10003: 20, 10004: 0, 10006: 9}
+    seen = []
+
+    def moments(batch):
+        seen.append(len(batch))
+        return [moment.get(s.seed) for s in batch]
+
+    found, scanned = episodes.harvest(moments, draws, 3, lead=6, horizon=50)
+    assert [(s.seed, s.warmup, s.max_steps) for s in found] == [(10001, 0, 50), (10003, 14, 64), (10004, 0, 50)]
+    assert scanned == 6 and seen == [3, 3]  # batches of `wanted`: the choice does not depend on the workers
+    args = SimpleNamespace(seed=10000, scan=288, lead=6, episode_steps=50)
+    with pytest.raises(RuntimeError, match="critical moment"):
+        episodes.training_episodes(np.random.default_rng(0), {None: (2, 100)}, lambda b: [None] * len(b), 2, args)
+
+
+def test_critical_episode_hands_over_lead_steps_before_the_moment_the_do_nothing_scan_found(tmp_path):
+    """The scan stops at the first critical observation; the episode's do-nothing prefix replays it exactly
+    (another "max step" included), so the agent takes over in the very state the scan saw ``lead`` steps earlier."""
+    model = model_copy(tmp_path, rho_threshold=0.8)
+    n_features = extract(env(GRID).reset(seed=0), read_config(model)["features"]).size
+    net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, model).table), (8, 8, 8))
+    worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1))
+    grid, do_nothing = worker.envs[None], worker.envs[None].action_space({})
+    raw = next(s for s in (EpisodeSpec(s % 2, 10000 + s, 40 * s, 200) for s in range(8))
+               if (worker.critical_moment(s, 200) or 0) > 3)  # fmt: skip
+    moment = worker.critical_moment(raw, 200)
+    obs, trace = episodes.reset(grid, raw), []
+    for _ in range(moment):
+        trace.append(obs)
+        obs, *_ = grid.step(do_nothing)
+    lost = np.any(trace[-1].line_status & ~obs.line_status)
+    assert max(float(o.rho.max()) for o in trace) < 0.8 and (obs.rho.max() >= 0.8 or lost)
+    (spec,), _ = episodes.harvest(lambda b: [worker.critical_moment(s, 200) for s in b], [raw], 1, 3, 20)
+    assert spec.warmup == moment - 3 and spec.max_steps == moment - 3 + 20
+    obs = episodes.reset(grid, spec)
+    for _ in range(spec.warmup):
+        obs, *_ = grid.step(do_nothing)
+    assert np.array_equal(obs.rho, trace[spec.warmup].rho) and np.array_equal(
+        obs.topo_vect, trace[spec.warmup].topo_vect
+    )
+    ret, steps = worker.evaluate_theta(net.get_flat(), spec)
+    assert 0 < steps <= 20 and 0 < ret <= steps
 
 
 @pytest.mark.parametrize("overrides", [None, {"k": 5}])

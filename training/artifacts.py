@@ -23,7 +23,10 @@ from training.model import flat_to_params
 from training.scenarios import VALIDATION_SEED_START
 from training.workers import POLICY_KEYS
 
-LOG_FIELDS = ["iteration", "mean_fitness", "max_fitness", "validation_return", "episodes", "wall_s", "env_steps_per_s"]
+LOG_FIELDS = [
+    "iteration", "mean_fitness", "max_fitness", "min_fitness", "fitness_std", "pairs_differing", "validation_return",
+    "validation_steps", "mean_warmup", "draws_scanned", "scan_s", "episodes", "wall_s", "env_steps_per_s",
+]  # fmt: skip
 CHECKPOINT = "checkpoint.npz"
 _RESERVED = ("meta_json", "iteration")  # checkpoint entries that are not the learner's arrays
 
@@ -143,10 +146,10 @@ def plot_curve(log: Path, png: Path) -> None:
         return [p[0] for p in pts], [p[1] for p in pts]
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for key, style in (("mean_fitness", "-"), ("max_fitness", ":"), ("validation_return", "o-")):
+    for key, style in (("mean_fitness", "-"), ("max_fitness", ":"), ("min_fitness", ":"), ("validation_return", "o-")):
         ax.plot(*series(key), style, label=key.replace("_", " "))
     ax.set_xlabel("iteration")
-    ax.set_ylabel("episode return  Σ (1 − losses/load)")
+    ax.set_ylabel("episode return  Σ (1 − (losses + redispatch) / load)")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()

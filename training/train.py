@@ -37,9 +37,10 @@ from submission.config import validate_config  # noqa: E402
 from submission.features import extract  # noqa: E402
 from submission.policy import load_params  # noqa: E402
 from training.artifacts import CHECKPOINT, append_log, export, load_checkpoint, plot_curve, save_checkpoint  # noqa: E402
+from training.episodes import draw_specs, random_validation_specs, training_episodes, validation_episodes  # noqa: E402
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
 from training.model import normalisation_stats, params_to_flat  # noqa: E402
-from training.scenarios import VALIDATION_SEED_START, check_training_seed, make_env, mixes  # noqa: E402
+from training.scenarios import VALIDATION_SEED_START, check_training_seed, dataset_name, make_env, mixes  # noqa: E402
 from training.workers import (  # noqa: E402
     POLICY_KEYS,
     EpisodeSpec,
@@ -53,9 +54,11 @@ from training.workers import (  # noqa: E402
 @dataclass
 class Args:
     env: str = "l2rpn_case14_sandbox"
-    """grid2op environment to train on (made with LightSimBackend, offline test data)"""
+    """dataset to train on, by name or folder: a bundled test env (offline), or a full dataset already
+    downloaded (e.g. l2rpn_neurips_2020_track1_small); made with LightSimBackend"""
     model_dir: str | None = None
-    """model folder (config.json, actions.json) to roll out and to export into; default submission/models/<env>"""
+    """model folder (config.json, actions.json) to roll out and to export into; default: the folder of
+    submission/models whose grid signature is the env's"""
     iterations: int = 100
     """ES iterations (generations) in total, counting those of a resumed run"""
     pairs: int = 16
@@ -73,8 +76,16 @@ class Args:
     """rollout workers: 0 runs in-process without Ray; N starts N Ray actors"""
     ray_address: str | None = None
     """join this existing Ray cluster (e.g. 'auto' or 'host:6379') instead of starting a local one"""
-    episode_steps: int = 288
-    """maximum steps of a training or validation episode (288 = one day at 5 minutes)"""
+    episodes: str = "critical"
+    """'critical': each episode hands over to the agent --lead steps before a critical moment that a do-nothing
+    scan found (an overload, a line lost, a game over; training/episodes.py) and lasts --episode-steps agent
+    steps; 'random': the agent plays --episode-steps steps from a random start"""
+    episode_steps: int = 96
+    """agent steps of a training or validation episode at most (288 = one day at 5 minutes)"""
+    lead: int = 6
+    """critical episodes: do-nothing hands over this many steps before the critical moment"""
+    scan: int = 288
+    """critical episodes: do-nothing steps a scan looks ahead for a critical moment from the drawn start"""
     out: str | None = None
     """run folder for checkpoints, the CSV log and the plot; default runs/es_<env>"""
     resume: bool = False
@@ -83,7 +94,7 @@ class Args:
     """initial weights: a weights.npz (e.g. from training/pretrain.py) or a folder holding one"""
     validate_every: int = 5
     """validate the unperturbed θ every V iterations (and at iteration 0 and the last one)"""
-    validation_episodes: int = 4
+    validation_episodes: int = 16
     """validation episodes, on seeds >= 50000, fixed for the whole run"""
     hidden: tuple[int, int, int] = (64, 64, 64)
     """widths of the three hidden layers of a fresh network (ignored with --init)"""
@@ -105,14 +116,18 @@ class Args:
             raise ValueError(f"--seed must be below {VALIDATION_SEED_START} (validation seeds start there)")
         if self.train_k is not None and self.train_k < 0:
             raise ValueError(f"--train-k must be >= 0, got {self.train_k}")
-        for name in ("pairs", "episode_steps", "validate_every", "validation_episodes", "noise_size"):
+        if self.episodes not in ("critical", "random"):
+            raise ValueError(f"--episodes must be 'critical' or 'random', got {self.episodes!r}")
+        if self.lead < 0:
+            raise ValueError(f"--lead must be >= 0, got {self.lead}")
+        for name in ("pairs", "episode_steps", "validate_every", "validation_episodes", "noise_size", "scan"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if self.sigma <= 0 or self.lr <= 0 or self.l2 < 0 or self.workers < 0 or self.iterations < 0:
             raise ValueError("need --sigma > 0, --lr > 0, --l2 >= 0, --workers >= 0, --iterations >= 0")
         self.hidden = tuple(int(h) for h in self.hidden)
-        self.model_dir = str(Path(self.model_dir or ROOT / "submission" / "models" / self.env))
-        self.out = str(Path(self.out or ROOT / "runs" / f"es_{self.env}"))
+        self.model_dir = None if self.model_dir is None else str(Path(self.model_dir))
+        self.out = str(Path(self.out or ROOT / "runs" / f"es_{dataset_name(self.env)}"))
 
     @property
     def overrides(self) -> dict:
@@ -122,7 +137,7 @@ class Args:
 
 #: flags that shape a run's trajectory or its export: a resume (or --export) must repeat them exactly
 RUN_FLAGS = (
-    "env", "seed", "noise_size", "sigma", "pairs", "episode_steps", "lr", "l2", "train_k",
+    "env", "seed", "noise_size", "sigma", "pairs", "episodes", "episode_steps", "lead", "scan", "lr", "l2", "train_k",
     "validate_every", "validation_episodes", "hidden", "init", "norm_steps",
 )  # fmt: skip
 
@@ -153,25 +168,6 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 # -- episodes --------------------------------------------------------------------------------------------------------
-def draw_specs(rng: np.random.Generator, counts: dict, n: int, steps: int, low: int, high: int) -> list[EpisodeSpec]:
-    """``n`` episode specs: a random mix, time series, env seed in [low, high) and start offset."""
-    names = sorted(counts, key=str)
-    specs = []
-    for _ in range(n):
-        mix = names[int(rng.integers(len(names)))]
-        n_series, length = counts[mix]
-        start = int(rng.integers(0, max(1, length - steps + 1)))
-        specs.append(EpisodeSpec(int(rng.integers(n_series)), int(rng.integers(low, high)), start, steps, mix))
-    return specs
-
-
-def validation_specs(counts: dict, n: int, steps: int) -> list[EpisodeSpec]:
-    """Fixed validation episodes: seeds 50000, 50001, …; the same for every run with the same env."""
-    rng = np.random.default_rng(VALIDATION_SEED_START)
-    specs = draw_specs(rng, counts, n, steps, VALIDATION_SEED_START, VALIDATION_SEED_START + 1)
-    return [s._replace(seed=VALIDATION_SEED_START + j) for j, s in enumerate(specs)]
-
-
 def observation_features(env: Any, attributes: list[str], n_steps: int, seed: int) -> np.ndarray:
     """Features of ``n_steps`` observations of do-nothing episodes on training seeds ``seed, seed + 1, …``."""
     rows: list[np.ndarray] = []
@@ -214,7 +210,7 @@ class Learner:
         self.rng = np.random.default_rng(args.seed)
         self.iteration, self.episodes = 0, 0
         self.best_theta, self.best_validation, self.best_iteration = self.theta.copy(), -np.inf, -1
-        self.last_validation = float("nan")
+        self.last_validation, self.last_validation_steps = float("nan"), 0
 
     def arrays(self) -> dict[str, np.ndarray]:
         adam = {f"adam_{k}": v for k, v in self.adam.state_dict().items()}
@@ -249,7 +245,7 @@ class Learner:
         return self
 
     def validate(self, pool: Any, specs: list[EpisodeSpec]) -> float:
-        value, _ = pool.validate(self.theta, specs)
+        value, self.last_validation_steps = pool.validate(self.theta, specs)
         self.last_validation = value
         if value > self.best_validation:
             self.best_theta, self.best_validation, self.best_iteration = self.theta.copy(), value, self.iteration
@@ -259,8 +255,12 @@ class Learner:
         """One ES generation: sample, roll out, estimate the gradient, ascend it with Adam."""
         args, dim = self.args, self.theta.size
         indices = np.array([noise.sample_index(self.rng, dim) for _ in range(args.pairs)], dtype=np.int64)
-        specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, args.seed, VALIDATION_SEED_START)
-        start = time.perf_counter()
+        start, scanned = time.perf_counter(), 0
+        if args.episodes == "critical":
+            specs, scanned = training_episodes(self.rng, counts, lambda b: pool.moments(b, args.scan), args.pairs, args)
+        else:
+            specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, args.seed, VALIDATION_SEED_START)
+        scan_s, start = time.perf_counter() - start, time.perf_counter()
         results = pool.evaluate(self.theta, indices, args.sigma, specs)
         wall = time.perf_counter() - start
         assert [r[0] for r in results] == indices.tolist(), "workers returned pairs out of order"
@@ -272,7 +272,17 @@ class Learner:
         self.episodes += 2 * args.pairs
         both = np.concatenate([r_pos, r_neg])
         steps = sum(r[3] for r in results)
-        return {"mean_fitness": float(both.mean()), "max_fitness": float(both.max()), "env_steps_per_s": steps / wall}
+        return {
+            "mean_fitness": float(both.mean()),
+            "max_fitness": float(both.max()),
+            "min_fitness": float(both.min()),
+            "fitness_std": float(both.std()),  # the spread that the gradient estimate is made of
+            "pairs_differing": float(np.mean(np.abs(r_pos - r_neg) > 1e-9)),  # share of pairs with r+ != r-
+            "mean_warmup": float(np.mean([s.warmup for s in specs])),
+            "draws_scanned": scanned,
+            "scan_s": scan_s,
+            "env_steps_per_s": steps / wall,
+        }
 
 
 def check_same_run(args: Args, config: dict, meta: dict, out: Path) -> None:
@@ -319,11 +329,15 @@ def train_loop(args: Args, learner: Learner, pool: Any, noise: SharedNoiseTable,
     from tqdm import tqdm
 
     log = out / "log.csv"
-    val_specs = validation_specs(counts, args.validation_episodes, args.episode_steps)
+    if args.episodes == "critical":
+        val_specs = validation_episodes(counts, lambda b: pool.moments(b, args.scan), args.validation_episodes, args)
+    else:
+        val_specs = random_validation_specs(counts, args.validation_episodes, args.episode_steps)
     if learner.iteration == 0:
         t0 = time.perf_counter()
         value = learner.validate(pool, val_specs)
-        append_log(log, {"iteration": 0, "validation_return": value, "wall_s": time.perf_counter() - t0}, 0)
+        row = {"iteration": 0, "validation_return": value, "validation_steps": learner.last_validation_steps}
+        append_log(log, {**row, "wall_s": time.perf_counter() - t0}, 0)
         save_checkpoint(out, learner.arrays(), learner.meta())
     bar = tqdm(range(learner.iteration, args.iterations), desc="ES", unit="it", initial=learner.iteration)
     for _ in bar:
@@ -332,6 +346,7 @@ def train_loop(args: Args, learner: Learner, pool: Any, noise: SharedNoiseTable,
         it = learner.iteration
         if it % args.validate_every == 0 or it == args.iterations:
             row["validation_return"] = learner.validate(pool, val_specs)
+            row["validation_steps"] = learner.last_validation_steps
         row.update(iteration=it, episodes=learner.episodes, wall_s=time.perf_counter() - t0)
         append_log(log, row, keep)  # a kill before the checkpoint below: the resume redoes `it` and this row
         save_checkpoint(out, learner.arrays(), learner.meta())
@@ -340,9 +355,13 @@ def train_loop(args: Args, learner: Learner, pool: Any, noise: SharedNoiseTable,
 
 def run(args: Args) -> dict:
     """Train (or, with ``args.export``, only export); returns the summary."""
+    env = make_env(args.env)
+    if args.model_dir is None:  # the shipped model of this grid, whatever the dataset is called
+        from submission.loader import find_model
+
+        args.model_dir = str(find_model(next(iter(mixes(env).values())).action_space, ROOT / "submission"))
     out, model_dir = Path(args.out), Path(args.model_dir)
     out.mkdir(parents=True, exist_ok=True)
-    env = make_env(args.env)
     counts = scenario_counts(env)
     config = rollout_config(model_dir, args.overrides)
     if args.resume or args.export:

@@ -11,10 +11,13 @@ the search depends on the machine's speed.)
 
 Fitness, stated once (ES maximises it): the episode return
 
-    R = Σ_t (1 − losses_t / load_t),   losses_t = Σ obs.gen_p − Σ obs.load_p,
+    R = Σ_t (1 − (losses_t + redispatch_t) / load_t),   losses_t = Σ obs.gen_p − Σ obs.load_p,
+                                                       redispatch_t = Σ |obs.actual_dispatch|,
 
-summed over the steps the agent survived (nothing is counted for the step that ends in a game over, nor after).
-It is survival time, discounted by the Joule-loss term of the L2RPN operation cost.
+summed over the steps the agent survived after taking over (nothing is counted for the step that ends in a game
+over, nor after, nor for the do-nothing prefix of a critical-moment episode, see ``training/episodes.py``). It is
+survival time, discounted by the two cost terms of the L2RPN score (Joule losses and redispatch, in MW at the same
+marginal price).
 
 ``LocalPool`` runs one worker in-process (``--workers 0``). ``RayPool`` runs ``n`` restartable Ray actors: the noise
 table is ``ray.put`` once and every actor maps the same object; each generation θ is put once and the tasks (one
@@ -30,13 +33,14 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from submission.config import validate_config
 from submission.loader import load_agent, read_config
 from submission.policy import MLPPolicy
+from training.episodes import EpisodeSpec, first_critical_step, reset
 from training.es import SharedNoiseTable
 from training.model import flat_to_params
 from training.scenarios import make_env, mixes
@@ -48,16 +52,6 @@ POLICY_KEYS = ("policy", "weights", "hidden")
 MAX_RESTARTS, MAX_TASK_RETRIES = 3, 3
 #: times one task may be re-submitted to another actor after Ray gave up on it
 MAX_RESUBMITS = 3
-
-
-class EpisodeSpec(NamedTuple):
-    """One training or validation episode; both members of a mirrored pair play the same spec."""
-
-    scenario: int  # index of the time series ("time serie id") within its mix
-    seed: int  # env seed (>= 10000: training; >= 50000: validation)
-    start: int  # steps of the time series skipped before the episode starts ("init ts")
-    max_steps: int  # episode length cap ("max step")
-    mix: str | None = None  # mix name for a multimix env, None for a plain env
 
 
 def rollout_config(model_dir: str | Path, overrides: dict | None = None) -> dict:
@@ -78,10 +72,14 @@ def scenario_counts(env: Any) -> dict[str | None, tuple[int, int]]:
     return out
 
 
-def loss_fraction(obs: Any) -> float:
-    """``losses / load`` of one observation (0 when the load is 0, e.g. the observation of a game over)."""
+def cost_fraction(obs: Any) -> float:
+    """``(losses + |redispatch|) / load`` of one observation, the two cost terms of the L2RPN score (both in MW
+    at the same marginal price); 0 when the load is 0 (e.g. the observation of a game over)."""
     load = float(np.sum(obs.load_p))
-    return (float(np.sum(obs.gen_p)) - load) / load if load > 0 else 0.0
+    if load <= 0:
+        return 0.0
+    redispatch = float(np.sum(np.abs(getattr(obs, "actual_dispatch", 0.0))))
+    return (float(np.sum(obs.gen_p)) - load + redispatch) / load
 
 
 class RolloutWorker:
@@ -125,25 +123,34 @@ class RolloutWorker:
         self.policy.set_params(flat_to_params(np.asarray(theta, dtype=np.float32), self.template))
 
     def play(self, spec: EpisodeSpec) -> tuple[float, int]:
-        """Play one episode with the current parameters; (return as in the module docstring, survived steps)."""
-        env = self.envs[spec.mix]
-        options: dict[str, Any] = {"time serie id": int(spec.scenario), "max step": int(spec.max_steps)}
-        if spec.start > 0:
-            options["init ts"] = int(spec.start)
-        start = time.perf_counter()
-        obs = env.reset(seed=int(spec.seed), options=options)
-        horizon = env.max_episode_duration()
+        """Play one episode with the current parameters: do-nothing for ``spec.warmup`` steps, then the agent;
+        (return over the agent's steps as in the module docstring, steps the agent survived)."""
+        spec = EpisodeSpec(*spec)
+        env, start = self.envs[spec.mix], time.perf_counter()
+        obs, do_nothing, done = reset(env, spec), env.action_space({}), False
+        for _ in range(spec.warmup):
+            obs, _, done, _ = env.step(do_nothing)
+            self.env_steps += 1
+            if done:  # the series ended during the hand-over prefix: nothing for the agent to play
+                self.rollout_s += time.perf_counter() - start
+                return 0.0, 0
+        horizon = env.max_episode_duration() - spec.warmup
         self.agent.reset(obs)
-        total, steps, reward, done = 0.0, 0, 0.0, False
+        total, steps, reward = 0.0, 0, 0.0
         while not done:
             obs, reward, done, info = env.step(self.agent.act(obs, reward, done))
             self.env_steps += 1
             if done and steps + 1 < horizon and info.get("exception"):
                 break  # game over: this step earns nothing
             steps += 1
-            total += 1.0 - loss_fraction(obs)
+            total += 1.0 - cost_fraction(obs)
         self.rollout_s += time.perf_counter() - start
         return total, steps
+
+    def critical_moment(self, spec: EpisodeSpec, scan: int) -> int | None:
+        """``training.episodes.first_critical_step`` of ``spec`` at the agent's threshold (do-nothing only)."""
+        spec = EpisodeSpec(*spec)
+        return first_critical_step(self.envs[spec.mix], spec, float(self.config["rho_threshold"]), int(scan))
 
     def evaluate_pair(
         self, theta: np.ndarray, index: int, sigma: float, spec: EpisodeSpec
@@ -193,6 +200,9 @@ class LocalPool:
 
     def validate(self, theta, specs) -> tuple[float, int]:
         return validation_mean([self.worker.evaluate_theta(theta, s) for s in specs])
+
+    def moments(self, specs, scan) -> list[int | None]:
+        return [self.worker.critical_moment(s, scan) for s in specs]
 
     def info(self) -> list[dict[str, Any]]:
         return [self.worker.info()]
@@ -245,6 +255,9 @@ class RayPool:
     def validate(self, theta, specs) -> tuple[float, int]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
         return validation_mean(self.run("evaluate_theta", [(ref, tuple(s)) for s in specs]))
+
+    def moments(self, specs, scan) -> list[int | None]:
+        return self.run("critical_moment", [(tuple(s), int(scan)) for s in specs])
 
     def _submit(self, actor: Any, method: str, args: tuple) -> Any:
         return getattr(actor, method).remote(*args)

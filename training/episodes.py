@@ -1,0 +1,130 @@
+"""The episodes ES trains and validates on (issue 10, item 2): short ones that start just before a critical moment.
+
+Whole episodes rarely discriminate: the shipped agent survives most of them whatever θ, so the returns of one
+generation barely differ. Here an episode is drawn as a time series, an env seed (which also seeds the opponent and
+any random maintenance) and a random start offset inside the series; do-nothing then plays from that start until
+the first critical moment: an overload (max rho at the agent's threshold), a line lost (an attack, maintenance, a
+trip) or the game ending at the next step. The episode hands over to the agent ``lead`` steps before that moment,
+and the agent plays ``horizon`` steps from there. Both halves are a pure function of the spec: the do-nothing
+prefix replays identically (same seed, same start, same actions), so the state at hand-over is the one the scan
+saw, in any worker, on any retry. A draw whose scan finds no critical moment is not used.
+
+Validation uses the same recipe on seeds >= 50000, fixed for a run; training draws seeds in [seed, 50000).
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from training.scenarios import VALIDATION_SEED_START
+
+#: draws per wanted episode before ``harvest`` gives up (a grid that is never critical has nothing to train on)
+MAX_DRAWS_PER_EPISODE = 20
+
+
+class EpisodeSpec(NamedTuple):
+    """One training or validation episode; both members of a mirrored pair play the same spec."""
+
+    scenario: int  # index of the time series ("time serie id") within its mix
+    seed: int  # env seed (>= 10000: training; >= 50000: validation)
+    start: int  # steps of the time series skipped before the episode starts ("init ts")
+    max_steps: int  # episode length cap ("max step"), hand-over prefix included
+    mix: str | None = None  # mix name for a multimix env, None for a plain env
+    warmup: int = 0  # do-nothing steps from the start before the agent takes over (not counted in the return)
+
+
+def reset(env: Any, spec: EpisodeSpec) -> Any:
+    """``env.reset`` for ``spec``: its time series, seed, start offset and length."""
+    options: dict[str, Any] = {"time serie id": int(spec.scenario), "max step": int(spec.max_steps)}
+    if spec.start > 0:
+        options["init ts"] = int(spec.start)
+    return env.reset(seed=int(spec.seed), options=options)
+
+
+def first_critical_step(env: Any, spec: EpisodeSpec, rho_threshold: float, scan: int) -> int | None:
+    """Do-nothing steps from ``spec``'s start until the first critical observation (see the module docstring),
+    or None when there is none within ``scan`` steps (or the series ends first)."""
+    obs, do_nothing = reset(env, spec), env.action_space({})
+    status = np.asarray(obs.line_status, dtype=bool)
+    for t in range(scan):
+        if float(np.max(obs.rho)) >= rho_threshold:
+            return t
+        obs, _, done, info = env.step(do_nothing)
+        if done:  # at step t do-nothing ends the game: the agent must act there
+            return t if info.get("exception") else None
+        now = np.asarray(obs.line_status, dtype=bool)
+        if info.get("opponent_attack_line") is not None or np.any(status & ~now):
+            return t + 1
+        status = now
+    return None
+
+
+def draw_specs(rng: np.random.Generator, counts: dict, n: int, steps: int, low: int, high: int) -> list[EpisodeSpec]:
+    """``n`` episode specs: a random mix, time series, env seed in [low, high) and start offset."""
+    names = sorted(counts, key=str)
+    specs = []
+    for _ in range(n):
+        mix = names[int(rng.integers(len(names)))]
+        n_series, length = counts[mix]
+        start = int(rng.integers(0, max(1, length - steps + 1)))
+        specs.append(EpisodeSpec(int(rng.integers(n_series)), int(rng.integers(low, high)), start, steps, mix))
+    return specs
+
+
+def harvest(
+    moments: Any, draws: list[EpisodeSpec], wanted: int, lead: int, horizon: int
+) -> tuple[list[EpisodeSpec], int]:
+    """The first ``wanted`` of ``draws`` that have a critical moment, as episodes handing over ``lead`` steps
+    before it and lasting ``horizon`` agent steps; and how many draws were scanned.
+
+    ``moments(specs)`` gives each spec's :func:`first_critical_step` (a worker pool's, in spec order); draws are
+    scanned in batches of ``wanted``, so the choice does not depend on the number of workers."""
+    found: list[EpisodeSpec] = []
+    scanned = 0
+    while len(found) < wanted and scanned < len(draws):
+        batch = draws[scanned : scanned + wanted]
+        scanned += len(batch)
+        for spec, t in zip(batch, moments(batch), strict=True):
+            if t is not None and len(found) < wanted:
+                warmup = max(0, int(t) - lead)
+                found.append(spec._replace(warmup=warmup, max_steps=warmup + horizon))
+    return found, scanned
+
+
+def training_episodes(
+    rng: np.random.Generator, counts: dict, moments: Any, n: int, args: Any
+) -> tuple[list[EpisodeSpec], int]:
+    """``n`` critical-moment episodes on training seeds in ``[args.seed, 50000)``; (specs, draws scanned).
+
+    ``args``: ``lead``, ``episode_steps`` (the horizon), ``scan`` (steps a do-nothing scan looks ahead)."""
+    draws = draw_specs(rng, counts, MAX_DRAWS_PER_EPISODE * n, args.scan, args.seed, VALIDATION_SEED_START)
+    specs, scanned = harvest(moments, draws, n, args.lead, args.episode_steps)
+    if len(specs) < n:
+        raise RuntimeError(
+            f"only {len(specs)} of {n} training draws had a critical moment within {args.scan} do-nothing steps "
+            f"({scanned} scanned): raise --scan, or train on --episodes random"
+        )
+    return specs, scanned
+
+
+def validation_episodes(counts: dict, moments: Any, n: int, args: Any) -> list[EpisodeSpec]:
+    """``n`` fixed critical-moment validation episodes: the j-th draw has seed 50000 + j; the same for every run
+    with the same env and flags."""
+    rng = np.random.default_rng(VALIDATION_SEED_START)
+    draws = draw_specs(
+        rng, counts, MAX_DRAWS_PER_EPISODE * n, args.scan, VALIDATION_SEED_START, VALIDATION_SEED_START + 1
+    )
+    draws = [s._replace(seed=VALIDATION_SEED_START + j) for j, s in enumerate(draws)]
+    specs, scanned = harvest(moments, draws, n, args.lead, args.episode_steps)
+    if len(specs) < n:
+        raise RuntimeError(f"only {len(specs)} of {n} validation draws had a critical moment ({scanned} scanned)")
+    return specs
+
+
+def random_validation_specs(counts: dict, n: int, steps: int) -> list[EpisodeSpec]:
+    """Fixed whole validation episodes from a random start (``--episodes random``): seeds 50000, 50001, …"""
+    rng = np.random.default_rng(VALIDATION_SEED_START)
+    specs = draw_specs(rng, counts, n, steps, VALIDATION_SEED_START, VALIDATION_SEED_START + 1)
+    return [s._replace(seed=VALIDATION_SEED_START + j) for j, s in enumerate(specs)]
