@@ -255,14 +255,14 @@ def test_critical_episode_hands_over_lead_steps_before_the_moment_the_do_nothing
     worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1))
     grid, do_nothing = worker.envs[None], worker.envs[None].action_space({})
     raw = next(s for s in (EpisodeSpec(s % 2, 10000 + s, 40 * s, 200) for s in range(8))
-               if (worker.critical_moment(s, 200) or 0) > 3)  # fmt: skip
+               if (worker.critical_moment(s, 200) or 0) > s.start + 3)  # fmt: skip
     moment = worker.critical_moment(raw, 200)
-    obs, trace = episodes.reset(grid, raw), []
+    obs, trace = episodes.reset(grid, raw._replace(max_steps=1000)), []
     for _ in range(moment):
         trace.append(obs)
         obs, *_ = grid.step(do_nothing)
     lost = np.any(trace[-1].line_status & ~obs.line_status)
-    assert max(float(o.rho.max()) for o in trace) < 0.8 and (obs.rho.max() >= 0.8 or lost)
+    assert max(float(o.rho.max()) for o in trace[raw.start :]) < 0.8 and (obs.rho.max() >= 0.8 or lost)
     (spec,), _ = episodes.harvest(lambda b: [worker.critical_moment(s, 200) for s in b], [raw], 1, 3, 20)
     assert spec.warmup == moment - 3 and spec.max_steps == moment - 3 + 20
     obs = episodes.reset(grid, spec)
@@ -273,6 +273,8 @@ def test_critical_episode_hands_over_lead_steps_before_the_moment_the_do_nothing
     )
     ret, steps = worker.evaluate_theta(net.get_flat(), spec)
     assert 0 < steps <= 20 and 0 < ret <= steps
+    worker.evaluate_theta(net.get_flat(), EpisodeSpec(1, 10009, 30, 90, warmup=30))  # another episode between
+    assert worker.evaluate_theta(net.get_flat(), spec) == (ret, steps)  # replays: no state carried over
 
 
 @pytest.mark.parametrize("overrides", [None, {"k": 5}])

@@ -2,12 +2,13 @@
 
 Whole episodes rarely discriminate: the shipped agent survives most of them whatever θ, so the returns of one
 generation barely differ. Here an episode is drawn as a time series, an env seed (which also seeds the opponent and
-any random maintenance) and a random start offset inside the series; do-nothing then plays from that start until
-the first critical moment: an overload (max rho at the agent's threshold), a line lost (an attack, maintenance, a
-trip) or the game ending at the next step. The episode hands over to the agent ``lead`` steps before that moment,
-and the agent plays ``horizon`` steps from there. Both halves are a pure function of the spec: the do-nothing
-prefix replays identically (same seed, same start, same actions), so the state at hand-over is the one the scan
-saw, in any worker, on any retry. A draw whose scan finds no critical moment is not used.
+any random maintenance) and a random start offset inside the series; do-nothing plays from the start of the series
+and, past the offset, scans for the first critical moment: an overload (max rho at the agent's threshold), a line
+lost (an attack, maintenance, a trip) or the game ending at the next step. The episode hands over to the agent
+``lead`` steps before that moment, and the agent plays ``horizon`` steps from there. Both halves are a pure function
+of the spec: the do-nothing prefix replays identically (same seed, same actions from the same reset), so the state
+at hand-over is the one the scan saw, in any worker, on any retry. A draw whose scan finds no critical moment is
+not used.
 
 Validation uses the same recipe on seeds >= 50000, fixed for a run; training draws seeds in [seed, 50000).
 """
@@ -25,30 +26,36 @@ MAX_DRAWS_PER_EPISODE = 20
 
 
 class EpisodeSpec(NamedTuple):
-    """One training or validation episode; both members of a mirrored pair play the same spec."""
+    """One training or validation episode; both members of a mirrored pair play the same spec. Steps count from
+    the start of the time series: grid2op's "init ts" reset option is not used, because an episode reset with it
+    depends on the episodes the env played before (measured on track 1: the same seed and offset ended at step
+    188, 140, then 4 on three consecutive resets); the offset is played by do-nothing instead, which replays
+    exactly."""
 
     scenario: int  # index of the time series ("time serie id") within its mix
     seed: int  # env seed (>= 10000: training; >= 50000: validation)
-    start: int  # steps of the time series skipped before the episode starts ("init ts")
-    max_steps: int  # episode length cap ("max step"), hand-over prefix included
+    start: int  # do-nothing steps before a critical-moment scan begins (a random offset into the series)
+    max_steps: int  # episode length cap ("max step"), from the start of the series
     mix: str | None = None  # mix name for a multimix env, None for a plain env
-    warmup: int = 0  # do-nothing steps from the start before the agent takes over (not counted in the return)
+    warmup: int = 0  # do-nothing steps before the agent takes over (not counted in the return)
 
 
 def reset(env: Any, spec: EpisodeSpec) -> Any:
-    """``env.reset`` for ``spec``: its time series, seed, start offset and length."""
-    options: dict[str, Any] = {"time serie id": int(spec.scenario), "max step": int(spec.max_steps)}
-    if spec.start > 0:
-        options["init ts"] = int(spec.start)
-    return env.reset(seed=int(spec.seed), options=options)
+    """``env.reset`` for ``spec``: its time series, seed and length."""
+    return env.reset(seed=int(spec.seed), options={"time serie id": int(spec.scenario), "max step": int(spec.max_steps)})
 
 
 def first_critical_step(env: Any, spec: EpisodeSpec, rho_threshold: float, scan: int) -> int | None:
-    """Do-nothing steps from ``spec``'s start until the first critical observation (see the module docstring),
-    or None when there is none within ``scan`` steps (or the series ends first)."""
-    obs, do_nothing = reset(env, spec), env.action_space({})
+    """The step (from the start of the series) of the first critical observation that do-nothing meets within
+    ``scan`` steps after ``spec.start`` (see the module docstring), or None when there is none (or the series
+    ends first)."""
+    obs, do_nothing = reset(env, spec._replace(max_steps=spec.start + scan + 1)), env.action_space({})
+    for _ in range(spec.start):
+        obs, _, done, _ = env.step(do_nothing)
+        if done:
+            return None
     status = np.asarray(obs.line_status, dtype=bool)
-    for t in range(scan):
+    for t in range(spec.start, spec.start + scan):
         if float(np.max(obs.rho)) >= rho_threshold:
             return t
         obs, _, done, info = env.step(do_nothing)
@@ -62,14 +69,16 @@ def first_critical_step(env: Any, spec: EpisodeSpec, rho_threshold: float, scan:
 
 
 def draw_specs(rng: np.random.Generator, counts: dict, n: int, steps: int, low: int, high: int) -> list[EpisodeSpec]:
-    """``n`` episode specs: a random mix, time series, env seed in [low, high) and start offset."""
+    """``n`` episode specs: a random mix, time series, env seed in [low, high) and start offset; the agent plays
+    ``steps`` steps from the offset (``warmup`` = ``start``), or a scan looks that far for a critical moment."""
     names = sorted(counts, key=str)
     specs = []
     for _ in range(n):
         mix = names[int(rng.integers(len(names)))]
         n_series, length = counts[mix]
         start = int(rng.integers(0, max(1, length - steps + 1)))
-        specs.append(EpisodeSpec(int(rng.integers(n_series)), int(rng.integers(low, high)), start, steps, mix))
+        series, seed = int(rng.integers(n_series)), int(rng.integers(low, high))
+        specs.append(EpisodeSpec(series, seed, start, start + steps, mix, warmup=start))
     return specs
 
 
@@ -77,7 +86,7 @@ def harvest(
     moments: Any, draws: list[EpisodeSpec], wanted: int, lead: int, horizon: int
 ) -> tuple[list[EpisodeSpec], int]:
     """The first ``wanted`` of ``draws`` that have a critical moment, as episodes handing over ``lead`` steps
-    before it and lasting ``horizon`` agent steps; and how many draws were scanned.
+    before it (or at the start of the series) and lasting ``horizon`` agent steps; and how many draws were scanned.
 
     ``moments(specs)`` gives each spec's :func:`first_critical_step` (a worker pool's, in spec order); draws are
     scanned in batches of ``wanted``, so the choice does not depend on the number of workers."""
