@@ -42,7 +42,8 @@ class EpisodeSpec(NamedTuple):
 
 def reset(env: Any, spec: EpisodeSpec) -> Any:
     """``env.reset`` for ``spec``: its time series, seed and length."""
-    return env.reset(seed=int(spec.seed), options={"time serie id": int(spec.scenario), "max step": int(spec.max_steps)})
+    options = {"time serie id": int(spec.scenario), "max step": int(spec.max_steps)}
+    return env.reset(seed=int(spec.seed), options=options)
 
 
 def first_critical_step(env: Any, spec: EpisodeSpec, rho_threshold: float, scan: int) -> int | None:
