@@ -2,11 +2,9 @@
 # Train the policies of the model folders (see each model folder's MANIFEST.json, stage "training").
 # Needs the tables of scripts/build_tables.sh in submission/models (they are committed). ES checkpoints every
 # iteration: after an interruption, rerun the failed train command with --resume.
-# The shipped weights.npz were trained by this script at the commit their MANIFEST.json names (6455b4a's code:
-# rollouts then played a search-only agent with K = 10, "--train-k 10 --eval-k 100"); check out that commit to
-# reproduce them bit for bit. Today the rollouts play the model folder's config exactly as it ships, so these
-# commands train the agent that ships (a different θ from the shipped one).
-# Wall times measured here (2 cores): pre-training ~2 s each, ES track 1 ~4.5 min, ES track 2 ~3 min.
+# The rollouts play the model folder's config exactly as it ships (the screened search), on critical-moment
+# episodes (training/episodes.py). Each model folder's MANIFEST.json names the commit its weights came from.
+# Wall times measured here (2 cores): pre-training ~2-6 s each, ES track 1 ~10 min.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 py=${PYTHON:-.venv/bin/python}
@@ -15,8 +13,9 @@ models=submission/models
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track1.npz \
   --out runs/pretrain_track1_e200/weights.npz --epochs 200
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
-  --init runs/pretrain_track1_e200/weights.npz --iterations 20 --pairs 4 --sigma 0.02 --lr 0.01 \
-  --workers 2 --episode-steps 864 --validate-every 5 --validation-episodes 4 --out runs/es_track1
+  --init runs/pretrain_track1_e200/weights.npz --iterations 20 --pairs 16 --sigma 0.02 --lr 0.01 --workers 2 \
+  --episodes critical --episode-steps 96 --lead 6 --scan 288 --validate-every 5 --validation-episodes 16 \
+  --out runs/es_track1_critical
 
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track2.npz \
   --out runs/pretrain_track2/weights.npz --epochs 200

@@ -83,6 +83,11 @@ def init_record(init: str | Path | None) -> dict | None:
     }
 
 
+def _finite(value: float) -> float | None:
+    """JSON has no NaN or infinity: a figure that was never measured is null."""
+    return float(value) if np.isfinite(value) else None
+
+
 def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Path:
     """Write the best validated θ as ``weights.npz`` and point ``config.json`` and ``MANIFEST.json`` at it."""
     model_dir = Path(args.model_dir)
@@ -95,7 +100,12 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
     data = {
         "env": args.env,
         "train_seeds": [args.seed, VALIDATION_SEED_START],
-        "validation_seeds": [VALIDATION_SEED_START, VALIDATION_SEED_START + args.validation_episodes],
+        "validation_seeds": [VALIDATION_SEED_START, VALIDATION_SEED_START + args.validation_episodes]
+        if args.episodes == "random"
+        else f"{VALIDATION_SEED_START} + j for the j-th validation draw that has a critical moment",
+        "episodes": args.episodes,
+        "lead": args.lead,
+        "scan": args.scan,
         "iterations": meta["iteration"],
         "pairs": args.pairs,
         "sigma": args.sigma,
@@ -105,9 +115,9 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
         "rollout_config": trained,
         "exported_config": "the rollout config, with the learned policy (policy, weights, hidden)",
         "episode_steps": args.episode_steps,
-        "best_validation_return": meta["best_validation"],
+        "best_validation_return": _finite(meta["best_validation"]),  # null: never validated (--iterations 0)
         "best_iteration": meta["best_iteration"],
-        "last_validation_return": meta["last_validation"],
+        "last_validation_return": _finite(meta["last_validation"]),
         "validation_episodes": args.validation_episodes,
         "init": init_record(args.init),
     }
