@@ -66,6 +66,7 @@ class _Row:
     topo: Any
     touches: np.ndarray
     first: int
+    reconnects: np.ndarray  # the lines it sets connected
 
 
 @dataclass
@@ -207,7 +208,8 @@ class Screen:
     def _row(self, set_bus: np.ndarray, status: np.ndarray, redispatch: np.ndarray | None) -> _Row:
         touches = (set_bus[self._ends[0]] != 0) | (set_bus[self._ends[1]] != 0) | (status != 0)
         first = int(np.argmax(set_bus != 0)) if set_bus.any() else -1
-        return _Row(set_bus, status, redispatch, self._topo(set_bus, status), touches, first)
+        topo = self._topo(set_bus, status)
+        return _Row(set_bus, status, redispatch, topo, touches, first, np.flatnonzero(status > 0))
 
     def _topo(self, set_bus: np.ndarray, status: np.ndarray) -> Any:
         topo = self._ls.TopoAction()
@@ -223,8 +225,11 @@ class Screen:
         busbar labels swapped: the sweep refuses to move a slack generator, and rho does not see labels)."""
         if row is None:
             return None
+        reconnected = row.reconnects[~state.status[row.reconnects]]
+        if reconnected.size == 0 and not row.set_bus[self._slack_pos].any():
+            return row  # nothing to fill in or relabel: most table rows
         set_bus, topo = row.set_bus.copy(), state.topo
-        for line in np.flatnonzero((row.set_status > 0) & ~state.status):
+        for line in reconnected:
             for end in (self._ends[0][line], self._ends[1][line]):
                 if set_bus[end] == 0 and not self._known[end]:
                     return None
