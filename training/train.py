@@ -353,13 +353,18 @@ def train_loop(args: Args, learner: Learner, pool: Any, noise: SharedNoiseTable,
         bar.set_postfix(fit=f"{row['mean_fitness']:.1f}", val=f"{learner.last_validation:.1f}")
 
 
+def model_folder(env: Any) -> Path:
+    """The shipped model folder of ``env``'s grid (by grid signature), whatever the dataset is called."""
+    from submission.loader import find_model
+
+    return find_model(next(iter(mixes(env).values())).action_space, ROOT / "submission")
+
+
 def run(args: Args) -> dict:
     """Train (or, with ``args.export``, only export); returns the summary."""
     env = make_env(args.env)
-    if args.model_dir is None:  # the shipped model of this grid, whatever the dataset is called
-        from submission.loader import find_model
-
-        args.model_dir = str(find_model(next(iter(mixes(env).values())).action_space, ROOT / "submission"))
+    if args.model_dir is None:
+        args.model_dir = str(model_folder(env))
     out, model_dir = Path(args.out), Path(args.model_dir)
     out.mkdir(parents=True, exist_ok=True)
     counts = scenario_counts(env)
