@@ -30,14 +30,14 @@ from submission.loader import read_config  # noqa: E402
 from training.episodes import draw_specs  # noqa: E402
 from training.es import SharedNoiseTable  # noqa: E402
 from training.scenarios import TRAIN_SEED_START, VALIDATION_SEED_START, make_env  # noqa: E402
-from training.train import observation_features  # noqa: E402
+from training.train import model_folder, observation_features  # noqa: E402
 from training.workers import RayPool, scenario_counts  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", default="l2rpn_case14_sandbox", help="grid2op environment (default: %(default)s)")
-    p.add_argument("--model-dir", default=None, help="model folder; default submission/models/<env>")
+    p.add_argument("--env", default="l2rpn_case14_sandbox", help="dataset, by name or folder (default: %(default)s)")
+    p.add_argument("--model-dir", default=None, help="model folder; default: the one of the dataset's grid")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to compare (default: 1 2)")
     p.add_argument("--generations", type=int, default=3, help="generations per worker count (default: 3)")
     p.add_argument("--pairs", type=int, default=4, help="mirrored pairs per generation (default: 4)")
@@ -83,8 +83,8 @@ def main(argv: list[str] | None = None) -> None:
 
     args = parse_args(argv)
     load_before = os.getloadavg()[0]  # other processes on the machine distort the multi-worker figures
-    model_dir = Path(args.model_dir or ROOT / "submission" / "models" / args.env)
     env = make_env(args.env)
+    model_dir = Path(args.model_dir) if args.model_dir else model_folder(env)
     tpl = template(env, model_dir, args.hidden)
     theta = np.concatenate([tpl[f"{p}{i}"].ravel() for i in range(4) for p in "Wb"]).astype(np.float32)
     noise = SharedNoiseTable(max(10 * theta.size, 100_000), TRAIN_SEED_START)

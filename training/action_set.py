@@ -341,7 +341,9 @@ def resume_error(out: Path, args: BuildArgs) -> str | None:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", required=True, help="environment name (bundled test env) or path")
+    p.add_argument(
+        "--env", required=True, help="dataset: a bundled test env, a downloaded dataset (e.g. *_small) or a folder"
+    )
     p.add_argument("--episodes", type=int, default=8, help="collector episodes (per mix on multimix envs)")
     p.add_argument("--seed", type=int, default=10000, help="first env seed, >= 10000; episode i uses seed + i")
     p.add_argument("--budget", type=int, default=1000, help="simulate calls per critical state")
