@@ -122,11 +122,7 @@ def training_episodes(
 def validation_episodes(counts: dict, moments: Any, n: int, args: Any) -> list[EpisodeSpec]:
     """``n`` fixed critical-moment validation episodes: the j-th draw has seed 50000 + j; the same for every run
     with the same env and flags."""
-    rng = np.random.default_rng(VALIDATION_SEED_START)
-    draws = draw_specs(
-        rng, counts, MAX_DRAWS_PER_EPISODE * n, args.scan, VALIDATION_SEED_START, VALIDATION_SEED_START + 1
-    )
-    draws = [s._replace(seed=VALIDATION_SEED_START + j) for j, s in enumerate(draws)]
+    draws = random_validation_specs(counts, MAX_DRAWS_PER_EPISODE * n, args.scan)  # the same fixed draws
     specs, scanned = harvest(moments, draws, n, args.lead, args.episode_steps)
     if len(specs) < n:
         raise RuntimeError(f"only {len(specs)} of {n} validation draws had a critical moment ({scanned} scanned)")
