@@ -67,6 +67,8 @@ class _Row:
     touches: np.ndarray
     first: int
     reconnects: np.ndarray  # the lines it sets connected
+    moves_slack: bool | None = None  # sets the bus of a slack generator (known once the screen has seen a state)
+    index: int = -1  # its row in the table's stacked vectors (Screen._stacked), -1 when not a table row as is
 
 
 @dataclass
@@ -104,6 +106,7 @@ class Screen:
         self._ends = (np.asarray(cls.line_or_pos_topo_vect), np.asarray(cls.line_ex_pos_topo_vect))
         self._is_line = np.isin(np.arange(cls.dim_topo), np.concatenate(self._ends))
         self._sub_starts = np.concatenate([[0], np.cumsum(cls.sub_info)[:-1]])  # topo_vect is by substation
+        self._sub_id = np.repeat(np.arange(cls.n_sub), cls.sub_info)  # substation of each topo_vect position
         self._sub_of = [slice(a, a + n) for a, n in zip(self._sub_starts, cls.sub_info, strict=True) for _ in range(n)]
         self._two_busbars = int(getattr(cls, "n_busbar_per_sub", 2)) == 2
         if (p := parameters) is None:
@@ -115,6 +118,14 @@ class Screen:
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
         self._table, self._args = [self.convert(a) for a in table_actions], (action_space, table_actions, parameters)
+        for i, row in enumerate(self._table):
+            if row is not None:
+                row.index = i
+        zeros = (np.zeros(cls.dim_topo, np.int8), np.zeros(cls.n_line, np.int8))
+        self._table_vectors = [  # set_bus and set_status of every table row, stacked once (a None row sets nothing)
+            np.stack([zeros[k] if r is None else (r.set_bus, r.set_status)[k] for r in self._table] + [zeros[k]])
+            for k in (0, 1)
+        ]
 
     def __reduce__(self) -> tuple:
         """Copied or pickled (an agent holding it may be), the screen is built again: lightsim2grid's objects
@@ -225,9 +236,11 @@ class Screen:
         busbar labels swapped: the sweep refuses to move a slack generator, and rho does not see labels)."""
         if row is None:
             return None
-        reconnected = row.reconnects[~state.status[row.reconnects]]
-        if reconnected.size == 0 and not row.set_bus[self._slack_pos].any():
+        if row.moves_slack is None:
+            row.moves_slack = bool(row.set_bus[self._slack_pos].any())
+        if not row.moves_slack and (row.reconnects.size == 0 or state.status[row.reconnects].all()):
             return row  # nothing to fill in or relabel: most table rows
+        reconnected = row.reconnects[~state.status[row.reconnects]]
         set_bus, topo = row.set_bus.copy(), state.topo
         for line in reconnected:
             for end in (self._ends[0][line], self._ends[1][line]):
@@ -266,10 +279,30 @@ class Screen:
         out_pos[self._ends[0][out]] = out_pos[self._ends[1][out]] = True
         counter = getattr(obs, "timestep_protection_engaged", obs.timestep_overflow)
         return _State(
-            grid, (np.array(backend.V), int(backend.max_it), float(backend.tol)), backend.get_algo_types()[0],
+            grid, (self._initial_voltages(backend.V, obs), int(backend.max_it), float(backend.tol)),
+            backend.get_algo_types()[0],
             np.asarray(obs.thermal_limit, dtype=np.float64), np.asarray(obs.topo_vect), status, gen_set, room,
             float(np.sum(load_p)), out, out_pos, np.asarray(counter),
         )  # fmt: skip
+
+    def _initial_voltages(self, voltages: Any, obs: Any) -> np.ndarray:
+        """The rows' starting voltages: the state's solution, each busbar no element uses starting at the voltage
+        of its substation's busbar in use (not at the backend's 1 p.u. guess). A row that splits a substation
+        starts the new bus near its solution: measured on track 2, 4.1 -> 3.3 Newton iterations a row, the same
+        rho to 3e-10. lightsim2grid numbers buses substation-major per busbar: bus b of substation s is
+        ``(b - 1) * n_sub + s``."""
+        v, n_sub = np.array(voltages), int(type(obs).n_sub)
+        if n_sub == 0 or v.size % n_sub or v.size == n_sub:
+            return v
+        topo, busbars = np.asarray(obs.topo_vect), v.reshape(-1, n_sub)  # (busbars, substations), a view of v
+        if topo.max(initial=0) > busbars.shape[0]:
+            return v
+        used = np.zeros(busbars.shape, dtype=bool)
+        used[topo[topo > 0] - 1, self._sub_id[topo > 0]] = True
+        has = used.any(axis=0)
+        reference = busbars[np.argmax(used, axis=0), np.arange(n_sub)]
+        busbars[:] = np.where(used | ~has, busbars, reference)
+        return v
 
     def _injections(self, obs: Any, next_dispatch: np.ndarray | None) -> tuple | None:
         """Generator setpoints (forecast plus the next step's actual dispatch), what grid2op lets a redispatch move
@@ -298,10 +331,9 @@ class Screen:
         Unsupported: no conversion, a slack generator moved that ``_prepare`` could not relabel, a bus set on a
         disconnected line it does not reconnect, a line that maintenance takes out touched, a redispatch grid2op
         would not play as asked. Game over: a bus with loads or generators but no line (the backend diverges)."""
-        topo, zeros = state.topo.astype(np.int8), np.zeros(state.topo.size, np.int8)
+        topo = state.topo.astype(np.int8)
         ok = np.array([r is not None for r in rows], dtype=bool)
-        set_bus = np.stack([zeros if r is None else r.set_bus for r in rows])
-        set_status = np.stack([np.zeros(state.status.size, np.int8) if r is None else r.set_status for r in rows])
+        set_bus, set_status = self._stacked(rows)
         status = np.where(set_status != 0, set_status > 0, state.status[None, :]) & ~state.out
         status &= (set_bus[:, self._ends[0]] >= 0) & (set_bus[:, self._ends[1]] >= 0)
         slack = set_bus[:, self._slack_pos]
@@ -320,6 +352,16 @@ class Screen:
         for i in np.flatnonzero(ok):
             ok[i] = rows[i].redispatch is None or self._redispatch_fits(state, rows[i].redispatch)
         return ok & ~game_over, ok & game_over, status
+
+    def _stacked(self, rows: list[_Row | None]) -> tuple[np.ndarray, np.ndarray]:
+        """The rows' set_bus and set_status vectors as (rows, positions) and (rows, lines) matrices: table rows
+        gathered from the table's stacked vectors, the others (and None: nothing set) copied in."""
+        index = np.array([len(self._table) if r is None else r.index for r in rows], dtype=np.int64)
+        other = np.flatnonzero(index < 0)
+        set_bus, set_status = (m[np.where(index < 0, len(self._table), index)] for m in self._table_vectors)
+        for i in other:
+            set_bus[i], set_status[i] = rows[i].set_bus, rows[i].set_status
+        return set_bus, set_status
 
     def _redispatch_fits(self, state: _State, redispatch: np.ndarray) -> bool:
         """A balanced shift of redispatchable generators within their ramps and limits, with no dispatch running:
@@ -405,7 +447,7 @@ class Screen:
         that diverge or need most of the iterations are solved again from a flat start: on stressed states the
         first start can diverge or land on another solution where grid2op's backend (started from a DC power
         flow of the row) converges (measured: rho 17.5 instead of 6.7)."""
-        touched = lost & np.stack([r.touches for r in rows])
+        touched = lost & np.stack([r.touches for r in rows]) if lost.any() else lost
         topos = [r.topo for r in rows]
         for i in np.flatnonzero(touched.any(axis=1)):
             set_bus, set_status = rows[i].set_bus.copy(), rows[i].set_status.copy()
