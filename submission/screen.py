@@ -22,6 +22,9 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 CHUNK = 64  # rows per sweep, see Screen._chunked
+#: Newton-Raphson tolerance of the sweep's rows (the backend's when tighter is looser): 1e-6 p.u. of power mismatch
+#: (1e-4 MW) changes max rho by at most 6e-8 against the backend's 1e-8, for 0.3 fewer iterations a row (track 2)
+TOLERANCE = 1e-6
 _warned: set[str] = set()
 
 
@@ -279,7 +282,7 @@ class Screen:
         out_pos[self._ends[0][out]] = out_pos[self._ends[1][out]] = True
         counter = getattr(obs, "timestep_protection_engaged", obs.timestep_overflow)
         return _State(
-            grid, (self._initial_voltages(backend.V, obs), int(backend.max_it), float(backend.tol)),
+            grid, (self._initial_voltages(backend.V, obs), int(backend.max_it), max(float(backend.tol), TOLERANCE)),
             backend.get_algo_types()[0],
             np.asarray(obs.thermal_limit, dtype=np.float64), np.asarray(obs.topo_vect), status, gen_set, room,
             float(np.sum(load_p)), out, out_pos, np.asarray(counter),
