@@ -38,6 +38,7 @@ class EpisodeSpec(NamedTuple):
     max_steps: int  # episode length cap ("max step"), from the start of the series
     mix: str | None = None  # mix name for a multimix env, None for a plain env
     warmup: int = 0  # do-nothing steps before the agent takes over (not counted in the return)
+    drawn: bool = False  # its maintenance plan drawn from the env seed (training/maintenance.py), not the dataset's
 
 
 def reset(env: Any, spec: EpisodeSpec) -> Any:
@@ -110,6 +111,8 @@ def training_episodes(
 
     ``args``: ``lead``, ``episode_steps`` (the horizon), ``scan`` (steps a do-nothing scan looks ahead)."""
     draws = draw_specs(rng, counts, MAX_DRAWS_PER_EPISODE * n, args.scan, args.seed, VALIDATION_SEED_START)
+    if getattr(args, "maintenance", "dataset") == "drawn":
+        draws = [d._replace(drawn=True) for d in draws]
     specs, scanned = harvest(moments, draws, n, args.lead, args.episode_steps)
     if len(specs) < n:
         raise RuntimeError(

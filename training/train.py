@@ -39,6 +39,7 @@ from submission.policy import load_params  # noqa: E402
 from training.artifacts import CHECKPOINT, append_log, export, load_checkpoint, plot_curve, save_checkpoint  # noqa: E402
 from training.episodes import draw_specs, random_validation_specs, training_episodes, validation_episodes  # noqa: E402
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
+from training.maintenance import load_meta  # noqa: E402
 from training.model import normalisation_stats, params_to_flat  # noqa: E402
 from training.scenarios import VALIDATION_SEED_START, check_training_seed, dataset_name, make_env, mixes  # noqa: E402
 from training.workers import (  # noqa: E402
@@ -86,6 +87,12 @@ class Args:
     """critical episodes: do-nothing hands over this many steps before the critical moment"""
     scan: int = 288
     """critical episodes: do-nothing steps a scan looks ahead for a critical moment from the drawn start"""
+    maintenance: str = "dataset"
+    """'dataset': training episodes keep each time series' own maintenance plan; 'drawn': every training episode
+    draws its plan from its env seed with the dataset's maintenance meta (training/maintenance.py). Validation
+    always keeps the dataset's"""
+    maintenance_meta: str | None = None
+    """--maintenance drawn: a maintenance_meta.json (chronix2grid's format) to draw from; default: the dataset's own"""
     out: str | None = None
     """run folder for checkpoints, the CSV log and the plot; default runs/es_<env>"""
     resume: bool = False
@@ -118,6 +125,10 @@ class Args:
             raise ValueError(f"--train-k must be >= 0, got {self.train_k}")
         if self.episodes not in ("critical", "random"):
             raise ValueError(f"--episodes must be 'critical' or 'random', got {self.episodes!r}")
+        if self.maintenance not in ("dataset", "drawn"):
+            raise ValueError(f"--maintenance must be 'dataset' or 'drawn', got {self.maintenance!r}")
+        if self.maintenance_meta is not None and self.maintenance != "drawn":
+            raise ValueError("--maintenance-meta is only read with --maintenance drawn")
         if self.lead < 0:
             raise ValueError(f"--lead must be >= 0, got {self.lead}")
         for name in ("pairs", "episode_steps", "validate_every", "validation_episodes", "noise_size", "scan"):
@@ -138,7 +149,7 @@ class Args:
 #: flags that shape a run's trajectory or its export: a resume (or --export) must repeat them exactly
 RUN_FLAGS = (
     "env", "seed", "noise_size", "sigma", "pairs", "episodes", "episode_steps", "lead", "scan", "lr", "l2", "train_k",
-    "validate_every", "validation_episodes", "hidden", "init", "norm_steps",
+    "validate_every", "validation_episodes", "hidden", "init", "norm_steps", "maintenance", "maintenance_meta",
 )  # fmt: skip
 
 
@@ -260,6 +271,7 @@ class Learner:
             specs, scanned = training_episodes(self.rng, counts, lambda b: pool.moments(b, args.scan), args.pairs, args)
         else:
             specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, args.seed, VALIDATION_SEED_START)
+            specs = [s._replace(drawn=args.maintenance == "drawn") for s in specs]
         scan_s, start = time.perf_counter() - start, time.perf_counter()
         results = pool.evaluate(self.theta, indices, args.sigma, specs)
         wall = time.perf_counter() - start
@@ -307,9 +319,14 @@ def check_same_run(args: Args, config: dict, meta: dict, out: Path) -> None:
 
 
 # -- the run ---------------------------------------------------------------------------------------------------------
-def make_pool(args: Args, template: dict[str, np.ndarray], noise: SharedNoiseTable) -> LocalPool | RayPool:
-    """The rollout workers: in-process for ``--workers 0``, else Ray actors sharing the one ``noise`` table."""
+def make_pool(
+    args: Args, template: dict[str, np.ndarray], noise: SharedNoiseTable, maintenance_meta: dict | None = None
+) -> LocalPool | RayPool:
+    """The rollout workers: in-process for ``--workers 0``, else Ray actors sharing the one ``noise`` table;
+    ``maintenance_meta`` (``--maintenance drawn``) lets them play training episodes with drawn maintenance."""
     kwargs = dict(env_name=args.env, model_dir=args.model_dir, template=template, overrides=args.overrides)
+    if maintenance_meta is not None:
+        kwargs["maintenance_meta"] = maintenance_meta
     if args.workers == 0 and args.ray_address is None:
         return LocalPool(noise=noise, **kwargs)
     import ray
@@ -379,7 +396,8 @@ def run(args: Args) -> dict:
     start_wall = time.perf_counter()
     if not args.export and learner.iteration < args.iterations:
         noise = SharedNoiseTable(args.noise_size, args.seed)  # the only table: workers map it, never rebuild it
-        pool = make_pool(args, learner.template, noise)
+        meta = load_meta(env, args.maintenance_meta) if args.maintenance == "drawn" else None
+        pool = make_pool(args, learner.template, noise, meta)
         try:
             train_loop(args, learner, pool, noise, counts, out)
         finally:

@@ -42,6 +42,7 @@ from submission.loader import load_agent, read_config
 from submission.policy import MLPPolicy
 from training.episodes import EpisodeSpec, first_critical_step, reset
 from training.es import SharedNoiseTable
+from training.maintenance import make_drawn_env
 from training.model import flat_to_params
 from training.scenarios import make_env, mixes
 
@@ -93,6 +94,7 @@ class RolloutWorker:
         noise: SharedNoiseTable | np.ndarray,
         noise_seed: int = -1,
         overrides: dict | None = None,
+        maintenance_meta: dict | None = None,
     ) -> None:
         """
         Args:
@@ -103,9 +105,13 @@ class RolloutWorker:
             noise: the learner's shared noise table, or its array (a Ray actor gets it from the object store).
             noise_seed: the seed the array was built from, when ``noise`` is an array (recorded only).
             overrides: config keys that replace the folder's for these rollouts (explicit flags of the learner).
+            maintenance_meta: ``training.maintenance.load_meta``'s: a spec with ``drawn`` set plays on a second
+                env of the dataset whose resets draw their maintenance plan from the seed.
         """
         self.env = make_env(env_name)
         self.envs = mixes(self.env)
+        self.drawn_env = None if maintenance_meta is None else make_drawn_env(env_name, maintenance_meta)
+        self.drawn_envs = None if self.drawn_env is None else mixes(self.drawn_env)
         first = next(iter(self.envs.values()))
         self.config = rollout_config(model_dir, overrides)
         self.agent = load_agent(first.action_space, model_dir, overrides=overrides, parameters=first.parameters)
@@ -119,6 +125,14 @@ class RolloutWorker:
         self.env_steps = 0
         self.rollout_s = 0.0
 
+    def _env(self, spec: EpisodeSpec) -> Any:
+        """The env (of ``spec``'s mix) that plays ``spec``: with drawn maintenance when the spec asks for it."""
+        if not spec.drawn:
+            return self.envs[spec.mix]
+        if self.drawn_envs is None:
+            raise ValueError("an episode with drawn maintenance, but the worker was given no maintenance meta")
+        return self.drawn_envs[spec.mix]
+
     def _set(self, theta: np.ndarray) -> None:
         self.policy.set_params(flat_to_params(np.asarray(theta, dtype=np.float32), self.template))
 
@@ -126,7 +140,7 @@ class RolloutWorker:
         """Play one episode with the current parameters: do-nothing for ``spec.warmup`` steps, then the agent;
         (return over the agent's steps as in the module docstring, steps the agent survived)."""
         spec = EpisodeSpec(*spec)
-        env, start = self.envs[spec.mix], time.perf_counter()
+        env, start = self._env(spec), time.perf_counter()
         obs, do_nothing, done = reset(env, spec), env.action_space({}), False
         for _ in range(spec.warmup):
             obs, _, done, _ = env.step(do_nothing)
@@ -150,7 +164,7 @@ class RolloutWorker:
     def critical_moment(self, spec: EpisodeSpec, scan: int) -> int | None:
         """``training.episodes.first_critical_step`` of ``spec`` at the agent's threshold (do-nothing only)."""
         spec = EpisodeSpec(*spec)
-        return first_critical_step(self.envs[spec.mix], spec, float(self.config["rho_threshold"]), int(scan))
+        return first_critical_step(self._env(spec), spec, float(self.config["rho_threshold"]), int(scan))
 
     def evaluate_pair(
         self, theta: np.ndarray, index: int, sigma: float, spec: EpisodeSpec
