@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import env
-from test_train import GRID, TINY, model_copy
+from test_train import GRID, TINY, log_rows, model_copy, run_cli
 
 from submission.features import extract
 from submission.loader import load_agent, read_config
@@ -101,3 +101,15 @@ def test_train_flags(tmp_path):
     with pytest.raises(ValueError, match="only read with --maintenance drawn"):
         tr.parse_args([*TINY, "--maintenance-meta", str(tmp_path / "m.json")])
     assert "maintenance" in tr.RUN_FLAGS and "maintenance_meta" in tr.RUN_FLAGS
+
+
+def test_a_run_with_drawn_maintenance_trains_and_records_it(tmp_path):
+    grid = env(GRID)
+    meta = case14_meta(tmp_path / "m.json", [str(n) for n in grid.name_line[:6]])
+    model_copy(tmp_path)
+    out = run_cli(tmp_path, "drawn", "--iterations", "1", "--maintenance", "drawn", "--maintenance-meta", str(meta))
+    assert log_rows(out)[-1]["iteration"] == "1"
+    record = json.loads((tmp_path / "model" / "MANIFEST.json").read_text())["training"]["data"]
+    assert record["maintenance"] == "drawn" and record["maintenance_meta"] == str(meta)
+    with pytest.raises(ValueError, match="--maintenance"):  # a resume must repeat the flags
+        run_cli(tmp_path, "drawn", "--iterations", "2", "--resume")

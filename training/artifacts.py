@@ -106,6 +106,8 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
         "episodes": args.episodes,
         "lead": args.lead,
         "scan": args.scan,
+        "maintenance": getattr(args, "maintenance", "dataset"),  # 'drawn': training episodes drew their plans
+        "maintenance_meta": getattr(args, "maintenance_meta", None),  # null: the dataset's own meta
         "iterations": meta["iteration"],
         "pairs": args.pairs,
         "sigma": args.sigma,
