@@ -1,7 +1,10 @@
 """Rollout speed of the ES workers (training/workers.py): env steps per second, and the speed-up of more workers.
 
 Plays a few ES generations (mirrored pairs of the shipped agent, its config.json as it ships, with a fresh policy
-network, training seeds) with each worker count, on the same episode specs, and reports medians over generations:
+network, training seeds) with each worker count, on the same episode specs, and reports medians over generations.
+One pool of as many actors as the largest count serves every count (a count of n dispatches to its first n
+actors), and the counts take turns generation by generation, so that a change in the machine's load weighs on
+all of them alike:
 
 - ``in_rollout_steps_per_s_per_worker``: env steps per second *inside* one worker's episodes (agent + env);
 - ``throughput_steps_per_s``: all env steps of a generation over its wall time, as the learner sees it;
@@ -39,7 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--env", default="l2rpn_case14_sandbox", help="dataset, by name or folder (default: %(default)s)")
     p.add_argument("--model-dir", default=None, help="model folder; default: the one of the dataset's grid")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts to compare (default: 1 2)")
-    p.add_argument("--generations", type=int, default=3, help="generations per worker count (default: 3)")
+    p.add_argument("--generations", type=int, default=5, help="generations per worker count (default: 5)")
     p.add_argument("--pairs", type=int, default=4, help="mirrored pairs per generation (default: 4)")
     p.add_argument("--episode-steps", type=int, default=100, help="max steps per episode (default: 100)")
     p.add_argument("--train-k", type=int, default=None, help="override the config's K (default: as shipped)")
@@ -61,25 +64,42 @@ def template(env, model_dir: Path, hidden: list[int]) -> dict[str, np.ndarray]:
     return PolicyNet(feats.shape[1], n_actions, hidden, *normalisation_stats(feats)).to_params()
 
 
-def measure(pool: RayPool, theta: np.ndarray, generations: list, noise: SharedNoiseTable) -> dict[str, float]:
-    """Medians over generations of the in-rollout speed per worker and of the learner's throughput."""
-    per_worker, throughput = [], []
-    for indices, specs in generations:
+def generation(pool: RayPool, n: int, theta: np.ndarray, indices: np.ndarray, specs: list) -> tuple[float, list]:
+    """One generation on the pool's first ``n`` actors: (learner's throughput, each actor's in-rollout speed)."""
+    actors, pool.actors = pool.actors, pool.actors[:n]
+    try:
         pool.reset_speed()
         start = time.perf_counter()
         results = pool.evaluate(theta, indices, 0.02, specs)
         wall = time.perf_counter() - start
-        throughput.append(sum(r[3] for r in results) / wall)
-        per_worker += [s["env_steps"] / s["rollout_s"] for s in pool.speed() if s["rollout_s"] > 0]
+        speeds = [s["env_steps"] / s["rollout_s"] for s in pool.speed() if s["rollout_s"] > 0]
+    finally:
+        pool.actors = pool.actors + actors[n:]  # the first n as they are now (an actor may have been replaced)
+    return sum(r[3] for r in results) / wall, speeds
+
+
+def measure(pool: RayPool, counts: list[int], theta: np.ndarray, generations: list) -> dict[int, dict[str, float]]:
+    """Per worker count, medians over generations of the in-rollout speed per worker and of the throughput."""
+    from tqdm import tqdm
+
+    per_worker: dict[int, list] = {n: [] for n in counts}
+    throughput: dict[int, list] = {n: [] for n in counts}
+    for indices, specs in tqdm(generations, desc="generations"):
+        for n in counts:
+            steps_per_s, speeds = generation(pool, n, theta, indices, specs)
+            throughput[n].append(steps_per_s)
+            per_worker[n] += speeds
     return {
-        "in_rollout_steps_per_s_per_worker": statistics.median(per_worker),
-        "throughput_steps_per_s": statistics.median(throughput),
+        n: {
+            "in_rollout_steps_per_s_per_worker": statistics.median(per_worker[n]),
+            "throughput_steps_per_s": statistics.median(throughput[n]),
+        }
+        for n in counts
     }
 
 
 def main(argv: list[str] | None = None) -> None:
     import ray
-    from tqdm import tqdm
 
     args = parse_args(argv)
     load_before = os.getloadavg()[0]  # other processes on the machine distort the multi-worker figures
@@ -101,12 +121,11 @@ def main(argv: list[str] | None = None) -> None:
     ray.init(num_cpus=max(args.workers), include_dashboard=False, log_to_driver=False)
     overrides = {} if args.train_k is None else {"k": args.train_k}
     kwargs = dict(env_name=args.env, model_dir=str(model_dir), template=tpl, overrides=overrides)
-    rows = {}
-    for n in tqdm(args.workers, desc="worker counts"):
-        pool = RayPool(n, noise, **kwargs)
-        k = pool.info()[0]["config"].get("k")  # also waits until every actor has built its env
-        rows[n] = measure(pool, theta, generations, noise)
-        pool.close()
+    pool = RayPool(max(args.workers), noise, **kwargs)
+    k = pool.info()[0]["config"].get("k")  # also waits until every actor has built its env
+    generation(pool, max(args.workers), theta, *generations[0])  # warm-up: first episodes load the series
+    rows = measure(pool, args.workers, theta, generations)
+    pool.close()
     args.k = "N (whole table)" if k is None else k
     ray.shutdown()
     base = rows[args.workers[0]]["throughput_steps_per_s"]

@@ -21,10 +21,11 @@ marginal price).
 
 ``LocalPool`` runs one worker in-process (``--workers 0``). ``RayPool`` runs ``n`` restartable Ray actors: the noise
 table is ``ray.put`` once and every actor maps the same object; each generation θ is put once and the tasks (one
-mirrored pair, or one validation episode, each) go to whichever actor is idle (``ray.wait``), so a slow actor does
-not hold up the generation. Ray restarts an actor that dies and retries its task there; a task whose actor is
-gone for good is re-submitted to another actor, and a fresh actor takes the dead one's place. Both pools return
-results in task order, so the learner is deterministic whatever the number of workers or failures.
+mirrored pair, or one validation episode, each; the longest first) go to whichever actor is idle (``ray.wait``),
+so a slow actor does not hold up the generation. Ray restarts an actor that dies and retries its task there; a
+task whose actor is gone for good is re-submitted to another actor, and a fresh actor takes the dead one's place.
+Both pools return results in task order, so the learner is deterministic whatever the number of workers or
+failures.
 """
 
 from __future__ import annotations
@@ -264,24 +265,29 @@ class RayPool:
     def evaluate(self, theta, noise_indices, sigma, specs) -> list[tuple[int, float, float, int]]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
         tasks = [(ref, int(i), sigma, tuple(s)) for i, s in zip(noise_indices, specs, strict=True)]
-        return self.run("evaluate_pair", tasks)
+        return self.run("evaluate_pair", tasks, [EpisodeSpec(*s).max_steps for s in specs])
 
     def validate(self, theta, specs) -> tuple[float, int]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
-        return validation_mean(self.run("evaluate_theta", [(ref, tuple(s)) for s in specs]))
+        costs = [EpisodeSpec(*s).max_steps for s in specs]
+        return validation_mean(self.run("evaluate_theta", [(ref, tuple(s)) for s in specs], costs))
 
     def moments(self, specs, scan) -> list[int | None]:
-        return self.run("critical_moment", [(tuple(s), int(scan)) for s in specs])
+        costs = [EpisodeSpec(*s).start + int(scan) for s in specs]
+        return self.run("critical_moment", [(tuple(s), int(scan)) for s in specs], costs)
 
     def _submit(self, actor: Any, method: str, args: tuple) -> Any:
         return getattr(actor, method).remote(*args)
 
-    def run(self, method: str, tasks: list[tuple]) -> list[Any]:
-        """``method(*args)`` for each task on the next idle actor; results in task order."""
+    def run(self, method: str, tasks: list[tuple], costs: list[float] | None = None) -> list[Any]:
+        """``method(*args)`` for each task on the next idle actor; results in task order. ``costs``: each task's
+        expected cost (an episode's steps from the start of its series, do-nothing prefix included): the costliest
+        go first, so that the generation does not end waiting on one long task started last."""
         from ray.exceptions import ActorDiedError, RayActorError
 
         results: list[Any] = [None] * len(tasks)
-        queue, attempts, idle = list(range(len(tasks))), [0] * len(tasks), list(self.actors)
+        queue = sorted(range(len(tasks)), key=lambda t: -costs[t]) if costs is not None else list(range(len(tasks)))
+        attempts, idle = [0] * len(tasks), list(self.actors)
         in_flight: dict[Any, tuple[int, Any]] = {}
         while queue or in_flight:
             while queue and idle:
