@@ -22,8 +22,8 @@ import numpy as np
 
 logger = logging.getLogger(__name__)
 CHUNK = 64  # rows per sweep, see Screen._chunked
-#: Newton-Raphson tolerance of the sweep's rows (the backend's when tighter is looser): 1e-6 p.u. of power mismatch
-#: (1e-4 MW) changes max rho by at most 6e-8 against the backend's 1e-8, for 0.3 fewer iterations a row (track 2)
+#: Newton-Raphson tolerance of the sweep's rows (the backend's own when that is looser): a power mismatch of 1e-6
+#: p.u. instead of the backend's 1e-8 moved max rho by at most 6e-8, for 0.3 fewer iterations a row (track 2)
 TOLERANCE = 1e-6
 _warned: set[str] = set()
 
