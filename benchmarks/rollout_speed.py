@@ -8,7 +8,9 @@ all of them alike:
 
 - ``in_rollout_steps_per_s_per_worker``: env steps per second *inside* one worker's episodes (agent + env);
 - ``throughput_steps_per_s``: all env steps of a generation over its wall time, as the learner sees it;
-- ``speedup``: throughput relative to the first worker count, measured in the same run.
+- ``speedup``: throughput relative to the first worker count, measured in the same run;
+- with ``--plain``: the in-rollout speed of the same worker class in 1 and 2 plain processes (no Ray) playing the
+  first generation's episodes at once, i.e. what the machine itself loses when two rollouts share it.
 
     python benchmarks/rollout_speed.py --env l2rpn_case14_sandbox --workers 1 2
 """
@@ -22,6 +24,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +37,7 @@ from training.episodes import draw_specs  # noqa: E402
 from training.es import SharedNoiseTable  # noqa: E402
 from training.scenarios import TRAIN_SEED_START, VALIDATION_SEED_START, make_env  # noqa: E402
 from training.train import model_folder, observation_features  # noqa: E402
-from training.workers import RayPool, scenario_counts  # noqa: E402
+from training.workers import RayPool, RolloutWorker, scenario_counts  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -47,6 +50,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--episode-steps", type=int, default=100, help="max steps per episode (default: 100)")
     p.add_argument("--train-k", type=int, default=None, help="override the config's K (default: as shipped)")
     p.add_argument("--hidden", type=int, nargs=3, default=[64, 64, 64], help="hidden widths (default: 64 64 64)")
+    p.add_argument("--plain", action="store_true", help="also time the workers in plain processes, without Ray")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     return p.parse_args(argv)
 
@@ -98,6 +102,33 @@ def measure(pool: RayPool, counts: list[int], theta: np.ndarray, generations: li
     }
 
 
+def plain_process(queue: Any, kwargs: dict, noise_size: int, theta: np.ndarray, indices: np.ndarray, specs: list):
+    """A worker in a process of its own (no Ray): in-rollout steps per second over one generation's pairs."""
+    worker = RolloutWorker(**kwargs, noise=SharedNoiseTable(noise_size, TRAIN_SEED_START))
+    worker.evaluate_pair(theta, int(indices[0]), 0.02, specs[0])  # warm-up: the first episode loads the series
+    worker.reset_speed()
+    for index, spec in zip(indices, specs, strict=True):
+        worker.evaluate_pair(theta, int(index), 0.02, spec)
+    queue.put(worker.env_steps / worker.rollout_s)
+
+
+def plain(counts: list[int], kwargs: dict, noise_size: int, theta: np.ndarray, generation: tuple) -> dict[int, float]:
+    """Per count n, the median in-rollout speed of n plain processes running the same generation at once."""
+    import multiprocessing
+
+    ctx, speeds = multiprocessing.get_context("spawn"), {}
+    for n in counts:
+        queue = ctx.Queue()
+        job = (queue, kwargs, noise_size, theta, *generation)
+        procs = [ctx.Process(target=plain_process, args=job) for _ in range(n)]
+        for proc in procs:
+            proc.start()
+        speeds[n] = statistics.median(queue.get() for _ in procs)
+        for proc in procs:
+            proc.join()
+    return speeds
+
+
 def main(argv: list[str] | None = None) -> None:
     import ray
 
@@ -131,6 +162,9 @@ def main(argv: list[str] | None = None) -> None:
     base = rows[args.workers[0]]["throughput_steps_per_s"]
     for row in rows.values():
         row["speedup"] = row["throughput_steps_per_s"] / base
+    if args.plain:
+        for n, speed in plain(args.workers, kwargs, noise.size, theta, generations[0]).items():
+            rows[n]["plain_process_steps_per_s"] = speed
     report(args, rows, load_before)
 
 
@@ -149,6 +183,9 @@ def report(args: argparse.Namespace, rows: dict[int, dict[str, float]], load: fl
             f"{n:>7}  {r['in_rollout_steps_per_s_per_worker']:>32.1f}  {r['throughput_steps_per_s']:>18.1f}"
             f"  {r['speedup']:>7.2f}x"
         )
+    if args.plain:
+        print("plain processes (no Ray), steps/s per process in rollouts, all at once:")
+        print("  " + ", ".join(f"{n}: {r['plain_process_steps_per_s']:.1f}" for n, r in rows.items()))
 
 
 if __name__ == "__main__":
