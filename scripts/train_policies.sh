@@ -30,6 +30,9 @@ models=submission/models
 #     --init runs/pretrain_track1_e200/weights.npz --iterations 20 --pairs 16 --sigma 0.02 --lr 0.01 --workers 2 \
 #     --episodes critical --episode-steps 96 --lead 6 --scan 288 --validate-every 5 --validation-episodes 16 \
 #     --out runs/es_track1_critical
+# run D, the same with drawn maintenance (hard validation 89.52 -> 89.59, later iterations lower; not shipped):
+#   add --maintenance drawn --seed 40000 --out runs/es_track1_drawn \
+#     --maintenance-meta "$("$py" -c 'import grid2op, os; print(os.path.dirname(grid2op.__file__))')/data/l2rpn_neurips_2020_track2/x1/maintenance_meta.json"
 
 # ---- track 2 ----------------------------------------------------------------------------------------------------
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track2.npz \
