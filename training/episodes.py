@@ -70,9 +70,12 @@ def first_critical_step(env: Any, spec: EpisodeSpec, rho_threshold: float, scan:
     return None
 
 
-def draw_specs(rng: np.random.Generator, counts: dict, n: int, steps: int, low: int, high: int) -> list[EpisodeSpec]:
+def draw_specs(
+    rng: np.random.Generator, counts: dict, n: int, steps: int, low: int, high: int, drawn: bool = False
+) -> list[EpisodeSpec]:
     """``n`` episode specs: a random mix, time series, env seed in [low, high) and start offset; the agent plays
-    ``steps`` steps from the offset (``warmup`` = ``start``), or a scan looks that far for a critical moment."""
+    ``steps`` steps from the offset (``warmup`` = ``start``), or a scan looks that far for a critical moment.
+    ``drawn``: the episodes draw their maintenance plan from their seed (``EpisodeSpec.drawn``)."""
     names = sorted(counts, key=str)
     specs = []
     for _ in range(n):
@@ -80,7 +83,7 @@ def draw_specs(rng: np.random.Generator, counts: dict, n: int, steps: int, low: 
         n_series, length = counts[mix]
         start = int(rng.integers(0, max(1, length - steps + 1)))
         series, seed = int(rng.integers(n_series)), int(rng.integers(low, high))
-        specs.append(EpisodeSpec(series, seed, start, start + steps, mix, warmup=start))
+        specs.append(EpisodeSpec(series, seed, start, start + steps, mix, warmup=start, drawn=drawn))
     return specs
 
 
@@ -110,9 +113,8 @@ def training_episodes(
     """``n`` critical-moment episodes on training seeds in ``[args.seed, 50000)``; (specs, draws scanned).
 
     ``args``: ``lead``, ``episode_steps`` (the horizon), ``scan`` (steps a do-nothing scan looks ahead)."""
-    draws = draw_specs(rng, counts, MAX_DRAWS_PER_EPISODE * n, args.scan, args.seed, VALIDATION_SEED_START)
-    if getattr(args, "maintenance", "dataset") == "drawn":
-        draws = [d._replace(drawn=True) for d in draws]
+    drawn = getattr(args, "maintenance", "dataset") == "drawn"
+    draws = draw_specs(rng, counts, MAX_DRAWS_PER_EPISODE * n, args.scan, args.seed, VALIDATION_SEED_START, drawn)
     specs, scanned = harvest(moments, draws, n, args.lead, args.episode_steps)
     if len(specs) < n:
         raise RuntimeError(

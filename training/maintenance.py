@@ -93,6 +93,5 @@ def load_meta(env: Any, path: str | Path | None = None) -> dict:
 
 def make_drawn_env(name: str, meta: dict) -> Any:
     """The dataset ``name`` (``training.scenarios.make_env``) with every reset drawing its maintenance plan."""
-    drawn = {k: meta[k] for k in (*KEYS, "maintenance_day_of_week") if k in meta}
-    kwargs = {"gridvalueClass": DrawnMaintenance, "maintenance_meta": drawn}
+    kwargs = {"gridvalueClass": DrawnMaintenance, "maintenance_meta": meta}
     return make_env(name, data_feeding_kwargs=kwargs)

@@ -270,8 +270,8 @@ class Learner:
         if args.episodes == "critical":
             specs, scanned = training_episodes(self.rng, counts, lambda b: pool.moments(b, args.scan), args.pairs, args)
         else:
-            specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, args.seed, VALIDATION_SEED_START)
-            specs = [s._replace(drawn=args.maintenance == "drawn") for s in specs]
+            low, high, drawn = args.seed, VALIDATION_SEED_START, args.maintenance == "drawn"
+            specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, low, high, drawn)
         scan_s, start = time.perf_counter() - start, time.perf_counter()
         results = pool.evaluate(self.theta, indices, args.sigma, specs)
         wall = time.perf_counter() - start
