@@ -9,6 +9,8 @@ all of them alike:
 - ``in_rollout_steps_per_s_per_worker``: env steps per second *inside* one worker's episodes (agent + env);
 - ``throughput_steps_per_s``: all env steps of a generation over its wall time, as the learner sees it;
 - ``speedup``: throughput relative to the first worker count, measured in the same run;
+- ``busy_share``: the share of a generation's wall time the actors spent inside episodes (the rest is dispatch,
+  setting θ, and waiting for the generation's last task);
 - with ``--plain``: the in-rollout speed of the same worker class in 1 and 2 plain processes (no Ray) playing the
   first generation's episodes at once, i.e. what the machine itself loses when two rollouts share it.
 
@@ -68,18 +70,21 @@ def template(env, model_dir: Path, hidden: list[int]) -> dict[str, np.ndarray]:
     return PolicyNet(feats.shape[1], n_actions, hidden, *normalisation_stats(feats)).to_params()
 
 
-def generation(pool: RayPool, n: int, theta: np.ndarray, indices: np.ndarray, specs: list) -> tuple[float, list]:
-    """One generation on the pool's first ``n`` actors: (learner's throughput, each actor's in-rollout speed)."""
+def generation(pool: RayPool, n: int, theta: np.ndarray, indices: np.ndarray, specs: list) -> tuple:
+    """One generation on the pool's first ``n`` actors: (learner's throughput, each actor's in-rollout speed, the
+    share of the generation's wall time the actors spent inside episodes, ``n`` actors together)."""
     actors, pool.actors = pool.actors, pool.actors[:n]
     try:
         pool.reset_speed()
         start = time.perf_counter()
         results = pool.evaluate(theta, indices, 0.02, specs)
         wall = time.perf_counter() - start
-        speeds = [s["env_steps"] / s["rollout_s"] for s in pool.speed() if s["rollout_s"] > 0]
+        speed = pool.speed()
     finally:
         pool.actors = pool.actors + actors[n:]  # the first n as they are now (an actor may have been replaced)
-    return sum(r[3] for r in results) / wall, speeds
+    speeds = [s["env_steps"] / s["rollout_s"] for s in speed if s["rollout_s"] > 0]
+    busy = sum(s["rollout_s"] for s in speed) / (n * wall)
+    return sum(r[3] for r in results) / wall, speeds, busy
 
 
 def measure(pool: RayPool, counts: list[int], theta: np.ndarray, generations: list) -> dict[int, dict[str, float]]:
@@ -88,15 +93,18 @@ def measure(pool: RayPool, counts: list[int], theta: np.ndarray, generations: li
 
     per_worker: dict[int, list] = {n: [] for n in counts}
     throughput: dict[int, list] = {n: [] for n in counts}
+    busy: dict[int, list] = {n: [] for n in counts}
     for indices, specs in tqdm(generations, desc="generations"):
         for n in counts:
-            steps_per_s, speeds = generation(pool, n, theta, indices, specs)
+            steps_per_s, speeds, share = generation(pool, n, theta, indices, specs)
             throughput[n].append(steps_per_s)
             per_worker[n] += speeds
+            busy[n].append(share)
     return {
         n: {
             "in_rollout_steps_per_s_per_worker": statistics.median(per_worker[n]),
             "throughput_steps_per_s": statistics.median(throughput[n]),
+            "busy_share": statistics.median(busy[n]),
         }
         for n in counts
     }
@@ -177,12 +185,14 @@ def report(args: argparse.Namespace, rows: dict[int, dict[str, float]], load: fl
         f"\n{args.env}: {args.generations} generations x {args.pairs} pairs x <= {args.episode_steps} steps, "
         f"K={args.k}, {os.cpu_count()} CPUs (1-min load before: {load:.2f}); medians over generations"
     )
-    print(f"{'workers':>7}  {'steps/s per worker (in rollouts)':>32}  {'throughput steps/s':>18}  {'speed-up':>8}")
+    head = f"{'workers':>7}  {'steps/s per worker (in rollouts)':>32}  {'throughput steps/s':>18}  {'speed-up':>8}"
+    print(f"{head}  {'busy':>5}")
     for n, r in rows.items():
         print(
             f"{n:>7}  {r['in_rollout_steps_per_s_per_worker']:>32.1f}  {r['throughput_steps_per_s']:>18.1f}"
-            f"  {r['speedup']:>7.2f}x"
+            f"  {r['speedup']:>7.2f}x  {r['busy_share']:>5.0%}"
         )
+    print("busy: the share of a generation's wall time the actors spent inside episodes (the rest: dispatch, idle)")
     if args.plain:
         print("plain processes (no Ray), steps/s per process in rollouts, all at once:")
         print("  " + ", ".join(f"{n}: {r['plain_process_steps_per_s']:.1f}" for n, r in rows.items()))

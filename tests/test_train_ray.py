@@ -1,7 +1,7 @@
 """The ES learner on Ray (training/workers.py ``RayPool``): shared noise, dynamic dispatch, lost actors.
 
 One local Ray instance with 2 CPUs for the module. The crash tests run the CLI with 2 actors, one of which dies
-(``os._exit``) halfway through its first mirrored pair: Ray restarts it and retries the task, or (no restarts
+(``os._exit``) halfway through its first episode: Ray restarts it and retries the task, or (no restarts
 left) the pool re-submits the task to the other actor and replaces the dead one; either way θ is bit-identical to
 an undisturbed in-process run.
 """
@@ -73,7 +73,8 @@ def test_noise_table_is_put_once_and_mapped_by_every_actor(reference, monkeypatc
 
 
 class Sleepy:
-    """A stand-in worker: the first actor built takes 1 s per task, the others 0.05 s."""
+    """A stand-in worker: the first actor built takes 1 s per task, the others 0.05 s; a half pair's "steps" say
+    whether the slow actor played it (1) or not (0)."""
 
     def __init__(self, noise, noise_seed, marker):
         try:
@@ -86,9 +87,9 @@ class Sleepy:
     def info(self):
         return {"pid": os.getpid()}
 
-    def evaluate_pair(self, theta, index, sigma, spec):
+    def evaluate_side(self, theta, index, sign, sigma, spec):
         time.sleep(self.delay)
-        return index, float(theta[0] + self.noise[index]), float(spec[1]), os.getpid()
+        return float(theta[0] + sign * self.noise[index]), int(self.delay == 1.0)
 
 
 def test_idle_actors_take_the_next_task_so_a_slow_one_does_not_hold_the_generation(tmp_path):
@@ -102,25 +103,25 @@ def test_idle_actors_take_the_next_task_so_a_slow_one_does_not_hold_the_generati
         wall = time.perf_counter() - start
     finally:
         pool.close()
-    expected = [(i, float(np.float32(1) + noise.noise[i]), float(i)) for i in range(8)]
-    assert [r[:3] for r in results] == expected  # in task order
-    pids = [r[3] for r in results]
-    assert max(pids.count(p) for p in set(pids)) >= 6  # static halves would give each actor 4 tasks, 4 s
+    one = np.float32(1)
+    expected = [(i, float(one + noise.noise[i]), float(one - noise.noise[i])) for i in range(8)]
+    assert [r[:3] for r in results] == expected  # each pair's two halves put together, in task order
+    assert sum(r[3] for r in results) <= 3  # static halves would give each actor 8 of the 16 halves, 8 s
     assert wall < 3.0
 
 
 class CrashOnce(RolloutWorker):
-    """The shipped rollout worker, except that the first actor to start a pair dies halfway through it."""
+    """The shipped rollout worker, except that the first actor to start a task dies halfway through it."""
 
     def __init__(self, crash_marker, **kwargs):
         super().__init__(**kwargs)
         self.marker = crash_marker
 
-    def evaluate_pair(self, theta, index, sigma, spec):
+    def evaluate_side(self, theta, index, sign, sigma, spec):
         try:
             os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL))
         except FileExistsError:
-            return super().evaluate_pair(theta, index, sigma, spec)
+            return super().evaluate_side(theta, index, sign, sigma, spec)
         self._set(theta)
         self.play(EpisodeSpec(*spec))
         os._exit(1)  # a crash mid-task: no exception, no cleanup
@@ -146,7 +147,7 @@ def test_an_actor_dying_mid_generation_leaves_theta_unchanged(reference, monkeyp
 class Doomed(Sleepy):
     """A stand-in worker whose every task kills it: the pool must give up, not replace actors forever."""
 
-    def evaluate_pair(self, theta, index, sigma, spec):
+    def evaluate_side(self, theta, index, sign, sigma, spec):
         os._exit(1)
 
 
@@ -157,7 +158,7 @@ def test_a_task_that_kills_every_actor_fails_after_a_few_attempts(tmp_path, monk
     pool = RayPool(1, SharedNoiseTable(100, 0), worker=Doomed, marker=str(tmp_path / "slow"))
     try:
         with pytest.raises(
-            RuntimeError, match=f"rollout task 0 of evaluate_pair failed {workers.MAX_RESUBMITS + 1} times"
+            RuntimeError, match=f"rollout task 0 of evaluate_side failed {workers.MAX_RESUBMITS + 1} times"
         ):
             pool.evaluate(np.ones(4, np.float32), [0], 0.1, [EpisodeSpec(0, 1, 0, 1)])
         assert pool.replaced == 1

@@ -20,8 +20,8 @@ survival time, discounted by the two cost terms of the L2RPN score (Joule losses
 marginal price).
 
 ``LocalPool`` runs one worker in-process (``--workers 0``). ``RayPool`` runs ``n`` restartable Ray actors: the noise
-table is ``ray.put`` once and every actor maps the same object; each generation θ is put once and the tasks (one
-mirrored pair, or one validation episode, each; the longest first) go to whichever actor is idle (``ray.wait``),
+table is ``ray.put`` once and every actor maps the same object; each generation θ is put once and the tasks (one half
+of a mirrored pair, or one validation episode, each; the longest first) go to whichever actor is idle (``ray.wait``),
 so a slow actor does not hold up the generation. Ray restarts an actor that dies and retries its task there; a
 task whose actor is gone for good is re-submitted to another actor, and a fresh actor takes the dead one's place.
 Both pools return results in task order, so the learner is deterministic whatever the number of workers or
@@ -171,13 +171,16 @@ class RolloutWorker:
         self, theta: np.ndarray, index: int, sigma: float, spec: EpisodeSpec
     ) -> tuple[int, float, float, int]:
         """Returns of θ ± σε at noise ``index`` on ``spec``: ``(index, return of θ+σε, of θ−σε, env steps of both)``."""
+        r_pos, n_pos = self.evaluate_side(theta, index, 1, sigma, spec)
+        r_neg, n_neg = self.evaluate_side(theta, index, -1, sigma, spec)
+        return int(index), r_pos, r_neg, n_pos + n_neg
+
+    def evaluate_side(self, theta: np.ndarray, index: int, sign: int, sigma: float, spec: EpisodeSpec):
+        """One half of a mirrored pair: (return, steps survived) of θ + sign·σε at noise ``index`` on ``spec``."""
         theta = np.asarray(theta, dtype=np.float32)
         eps = self.noise.get(int(index), theta.size)
-        self._set(theta + np.float32(sigma) * eps)
-        r_pos, n_pos = self.play(EpisodeSpec(*spec))
-        self._set(theta - np.float32(sigma) * eps)
-        r_neg, n_neg = self.play(EpisodeSpec(*spec))
-        return int(index), r_pos, r_neg, n_pos + n_neg
+        self._set(theta + np.float32(sign) * np.float32(sigma) * eps)
+        return self.play(EpisodeSpec(*spec))
 
     def evaluate_theta(self, theta: np.ndarray, spec: EpisodeSpec) -> tuple[float, int]:
         """Return and survived steps of the unperturbed θ on ``spec`` (validation)."""
@@ -263,9 +266,13 @@ class RayPool:
         self.replaced = 0  # actors that died for good and were replaced
 
     def evaluate(self, theta, noise_indices, sigma, specs) -> list[tuple[int, float, float, int]]:
+        """Each mirrored pair as two tasks (θ + σε, θ − σε), so that the generation's last tasks are half as long
+        and the actors finish closer together; results as ``RolloutWorker.evaluate_pair`` gives them."""
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
-        tasks = [(ref, int(i), sigma, tuple(s)) for i, s in zip(noise_indices, specs, strict=True)]
-        return self.run("evaluate_pair", tasks, [EpisodeSpec(*s).max_steps for s in specs])
+        pairs = list(zip((int(i) for i in noise_indices), (tuple(s) for s in specs), strict=True))
+        tasks = [(ref, i, sign, sigma, s) for i, s in pairs for sign in (1, -1)]
+        halves = self.run("evaluate_side", tasks, [EpisodeSpec(*s).max_steps for _, s in pairs for _ in (1, -1)])
+        return [(i, pos[0], neg[0], pos[1] + neg[1]) for (i, _), pos, neg in zip(pairs, halves[::2], halves[1::2])]
 
     def validate(self, theta, specs) -> tuple[float, int]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
