@@ -20,8 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from .sweep import Row, State, Sweeper, initial_voltages
+
 logger = logging.getLogger(__name__)
-CHUNK = 64  # rows per sweep, see Screen._chunked
 #: Newton-Raphson tolerance of the sweep's rows (the backend's own when that is looser): a power mismatch of 1e-6
 #: p.u. instead of the backend's 1e-8 moved max rho by at most 6e-8, for 0.3 fewer iterations a row (track 2)
 TOLERANCE = 1e-6
@@ -58,40 +59,6 @@ class ScreenResult:
         return cls(np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full((n, n_contingencies), np.nan))
 
 
-@dataclass
-class _Row:
-    """A candidate for the sweep: grid2op set_bus / set_line_status vectors, redispatch (MW, or None), their
-    lightsim2grid ``TopoAction``, the lines whose status or ends they set, the first position they set."""
-
-    set_bus: np.ndarray
-    set_status: np.ndarray
-    redispatch: np.ndarray | None
-    topo: Any
-    touches: np.ndarray
-    first: int
-    reconnects: np.ndarray  # the lines it sets connected
-    moves_slack: bool | None = None  # sets the bus of a slack generator (known once the screen has seen a state)
-    index: int = -1  # its row in the table's stacked vectors (Screen._stacked), -1 when not a table row as is
-
-
-@dataclass
-class _State:
-    """The observation's next step as the sweep sees it (the Screen keeps the simulator that holds ``grid``)."""
-
-    grid: Any
-    solve: tuple  # the backend's initial voltages, max iterations, tolerance
-    algo: Any
-    thermal: np.ndarray
-    topo: np.ndarray
-    status: np.ndarray
-    gen_set: np.ndarray
-    gen_room: tuple | None  # lowest and highest setpoint grid2op allows each generator; None: a dispatch runs
-    load_total: float
-    out: np.ndarray  # lines that planned maintenance takes out at the next step
-    out_pos: np.ndarray  # their ends' topo_vect positions
-    counter: np.ndarray  # each line's protection counter (steps above the soft overflow threshold)
-
-
 class Screen:
     """Batched power flows of many candidate actions from one observation (lightsim2grid ScenarioSweep)."""
 
@@ -102,10 +69,6 @@ class Screen:
 
     def __init__(self, action_space: Any, table_actions: list, ls: SimpleNamespace, parameters: Any) -> None:
         self._ls, self._space, cls = ls, action_space, type(action_space)
-        self._kinds, self._ids = np.empty(cls.dim_topo, dtype=object), np.zeros(cls.dim_topo, dtype=np.int64)
-        for name in ("load", "gen", "line_or", "line_ex", "storage"):
-            pos = np.asarray(getattr(cls, f"{name}_pos_topo_vect"), dtype=np.int64)
-            self._kinds[pos], self._ids[pos] = getattr(ls.ElementType, name), np.arange(pos.size)
         self._ends = (np.asarray(cls.line_or_pos_topo_vect), np.asarray(cls.line_ex_pos_topo_vect))
         self._is_line = np.isin(np.arange(cls.dim_topo), np.concatenate(self._ends))
         self._sub_starts = np.concatenate([[0], np.cumsum(cls.sub_info)[:-1]])  # topo_vect is by substation
@@ -114,9 +77,10 @@ class Screen:
         self._two_busbars = int(getattr(cls, "n_busbar_per_sub", 2)) == 2
         if (p := parameters) is None:
             _warn_once("no environment parameters given: overflow protections are not modelled")
-        self._protections = None if p is None or p.NO_OVERFLOW_DISCONNECTION else (
+        protections = None if p is None or p.NO_OVERFLOW_DISCONNECTION else (
             float(p.SOFT_OVERFLOW_THRESHOLD), float(p.HARD_OVERFLOW_THRESHOLD), int(p.NB_TIMESTEP_OVERFLOW_ALLOWED)
         )  # fmt: skip
+        self._flows = Sweeper(ls, cls, protections)
         self._do_nothing, self._sim, self._slack_pos = action_space({}), None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
@@ -156,7 +120,7 @@ class Screen:
             _warn_once(f"lightsim2grid is unusable here ({exc!r}); candidates are simulated one by one")
             return None
 
-    def convert(self, action: Any) -> _Row | None:
+    def convert(self, action: Any) -> Row | None:
         """The row of a grid2op action, read as ``lightsim2grid.lightEnv.topo_action_from_grid2op`` reads it (set_bus,
         set_line_status; here also redispatch) through the public action API; None when the action does more than
         the sweep models (change_bus, change_line_status, injections, storage, curtailment, voltages)."""
@@ -219,21 +183,13 @@ class Screen:
             logger.warning("screen: cannot screen this observation (%r); every row goes to simulate", exc)
             return ScreenResult.unsupported(n, len(lines))
 
-    def _row(self, set_bus: np.ndarray, status: np.ndarray, redispatch: np.ndarray | None) -> _Row:
+    def _row(self, set_bus: np.ndarray, status: np.ndarray, redispatch: np.ndarray | None) -> Row:
         touches = (set_bus[self._ends[0]] != 0) | (set_bus[self._ends[1]] != 0) | (status != 0)
         first = int(np.argmax(set_bus != 0)) if set_bus.any() else -1
-        topo = self._topo(set_bus, status)
-        return _Row(set_bus, status, redispatch, topo, touches, first, np.flatnonzero(status > 0))
+        topo = self._flows.topo_action(set_bus, status)
+        return Row(set_bus, status, redispatch, topo, touches, first, np.flatnonzero(status > 0))
 
-    def _topo(self, set_bus: np.ndarray, status: np.ndarray) -> Any:
-        topo = self._ls.TopoAction()
-        for pos in np.flatnonzero(set_bus):
-            topo.add_element(self._kinds[pos], int(self._ids[pos]), int(set_bus[pos]))
-        for line in np.flatnonzero(status):
-            topo.set_line_status(int(line), int(status[line]))
-        return topo
-
-    def _prepare(self, state: _State, row: _Row | None) -> _Row | None:
+    def _prepare(self, state: State, row: Row | None) -> Row | None:
         """The row as the sweep can play it: a reconnected line's last buses given explicitly (None when unknown);
         a slack generator moved to the other busbar played as the rest of its substation moving (the same grid,
         busbar labels swapped: the sweep refuses to move a slack generator, and rho does not see labels)."""
@@ -257,7 +213,7 @@ class Screen:
                 set_bus[where] = np.where((final > 0) & ~state.out_pos[where], 3 - final, set_bus[where])
         return row if np.array_equal(set_bus, row.set_bus) else self._row(set_bus, row.set_status, row.redispatch)
 
-    def _state(self, obs: Any, next_dispatch: np.ndarray | None) -> _State | None:
+    def _state(self, obs: Any, next_dispatch: np.ndarray | None) -> State | None:
         """The simulator put on the next step's forecast injections, or None when the screen cannot model them."""
         if self._sim is None or type(self._sim.current_obs) is not type(obs):
             self._sim = obs.get_simulator()
@@ -281,31 +237,13 @@ class Screen:
         out_pos = np.zeros(self._is_line.size, dtype=bool)
         out_pos[self._ends[0][out]] = out_pos[self._ends[1][out]] = True
         counter = getattr(obs, "timestep_protection_engaged", obs.timestep_overflow)
-        return _State(
-            grid, (self._initial_voltages(backend.V, obs), int(backend.max_it), max(float(backend.tol), TOLERANCE)),
+        v_init = initial_voltages(backend.V, obs.topo_vect, self._sub_id, self._space.n_sub)
+        return State(
+            grid, (v_init, int(backend.max_it), max(float(backend.tol), TOLERANCE)),
             backend.get_algo_types()[0],
             np.asarray(obs.thermal_limit, dtype=np.float64), np.asarray(obs.topo_vect), status, gen_set, room,
             float(np.sum(load_p)), out, out_pos, np.asarray(counter),
         )  # fmt: skip
-
-    def _initial_voltages(self, voltages: Any, obs: Any) -> np.ndarray:
-        """The rows' starting voltages: the state's solution, each busbar no element uses starting at the voltage
-        of its substation's busbar in use (not at the backend's 1 p.u. guess). A row that splits a substation
-        starts the new bus near its solution: measured on track 2, 4.1 -> 3.3 Newton iterations a row, the same
-        rho to 3e-10. lightsim2grid numbers buses substation-major per busbar: bus b of substation s is
-        ``(b - 1) * n_sub + s``."""
-        v, n_sub = np.array(voltages), int(type(obs).n_sub)
-        if n_sub == 0 or v.size % n_sub or v.size == n_sub:
-            return v
-        topo, busbars = np.asarray(obs.topo_vect), v.reshape(-1, n_sub)  # (busbars, substations), a view of v
-        if topo.max(initial=0) > busbars.shape[0]:
-            return v
-        used = np.zeros(busbars.shape, dtype=bool)
-        used[topo[topo > 0] - 1, self._sub_id[topo > 0]] = True
-        has = used.any(axis=0)
-        reference = busbars[np.argmax(used, axis=0), np.arange(n_sub)]
-        busbars[:] = np.where(used | ~has, busbars, reference)
-        return v
 
     def _injections(self, obs: Any, next_dispatch: np.ndarray | None) -> tuple | None:
         """Generator setpoints (forecast plus the next step's actual dispatch), what grid2op lets a redispatch move
@@ -328,7 +266,7 @@ class Screen:
         exact = not dispatching or self.approximate_redispatch
         return np.asarray(gen_p, dtype=np.float64) + dispatch, room if exact else None, load_p, load_q
 
-    def _classify(self, state: _State, rows: list[_Row | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _classify(self, state: State, rows: list[Row | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per row: modelled, game over without a power flow; and each row's line status after it.
 
         Unsupported: no conversion, a slack generator moved that ``_prepare`` could not relabel, a bus set on a
@@ -356,7 +294,7 @@ class Screen:
             ok[i] = rows[i].redispatch is None or self._redispatch_fits(state, rows[i].redispatch)
         return ok & ~game_over, ok & game_over, status
 
-    def _stacked(self, rows: list[_Row | None]) -> tuple[np.ndarray, np.ndarray]:
+    def _stacked(self, rows: list[Row | None]) -> tuple[np.ndarray, np.ndarray]:
         """The rows' set_bus and set_status vectors as (rows, positions) and (rows, lines) matrices: table rows
         gathered from the table's stacked vectors, the others (and None: nothing set) copied in."""
         index = np.array([len(self._table) if r is None else r.index for r in rows], dtype=np.int64)
@@ -366,7 +304,7 @@ class Screen:
             set_bus[i], set_status[i] = rows[i].set_bus, rows[i].set_status
         return set_bus, set_status
 
-    def _redispatch_fits(self, state: _State, redispatch: np.ndarray) -> bool:
+    def _redispatch_fits(self, state: State, redispatch: np.ndarray) -> bool:
         """A balanced shift of redispatchable generators within their ramps and limits, with no dispatch running:
         grid2op plays it as asked. Otherwise its optimiser spreads it over other generators (measured: 1e-3 in
         rho), which the screen does not reproduce: unsupported."""
@@ -376,7 +314,7 @@ class Screen:
         low, high, new_p = state.gen_room[0][moved], state.gen_room[1][moved], (state.gen_set + redispatch)[moved]
         return bool(np.all(self._space.gen_redispatchable[moved]) and np.all((new_p >= low) & (new_p <= high)))
 
-    def _run(self, state: _State, rows: list[_Row | None], lines: list[int]) -> ScreenResult:
+    def _run(self, state: State, rows: list[Row | None], lines: list[int]) -> ScreenResult:
         """The modelled rows, and each (row, contingency) pair whose line the row keeps, in one batch."""
         plan, game_over, status = self._classify(state, rows)
         result = ScreenResult.unsupported(len(rows), len(lines))
@@ -389,7 +327,7 @@ class Screen:
         batch = [rows[i] for i in idx] + [rows[idx[k]] for k in pair_k]
         lost = np.zeros((len(batch), state.status.size), dtype=bool)
         lost[idx.size + np.arange(pair_k.size), np.asarray(lines, dtype=int)[pair_j]] = True
-        rho, losses, result.n_rows = self._simulate(state, batch, lost)
+        rho, losses, result.n_rows = self._flows.simulate(state, batch, lost)
         risk = np.where(np.isnan(rho).all(axis=1), np.nan, row_risk(rho))
         result.risk[idx], result.losses[idx], result.supported[idx] = risk[: idx.size], losses[: idx.size], True
         result.supported[idx] &= ~np.isnan(risk[: idx.size])
@@ -397,84 +335,3 @@ class Screen:
         contingency[pair_k, pair_j] = risk[idx.size :]
         result.contingency_risk[idx] = contingency
         return result
-
-    def _simulate(self, state: _State, rows: list[_Row], lost: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """The rows' power flows, then grid2op's protections (``Backend.next_grid_state``): a line above the hard
-        threshold, or whose counter passes the allowed steps above the soft one, trips and its row is solved
-        again until nothing trips. Returns rho, losses and the number of rows power-flowed."""
-        rho, losses = self._chunked(state, rows, lost)
-        n_rows, todo = len(rows), np.arange(len(rows))
-        if self._protections is None:
-            return rho, losses, n_rows
-        soft, hard, allowed = self._protections
-        counter, raised = np.tile(state.counter, (len(rows), 1)), np.zeros(rho.shape, dtype=bool)
-        for _ in range(rho.shape[1]):
-            part = rho[todo]
-            over = np.isfinite(part) & (part > soft) & ~raised[todo]  # a counter rises once a step
-            counter[todo] += over
-            raised[todo] |= over
-            trip = np.isfinite(part) & (part > 0) & ((part > hard) | (counter[todo] > allowed))
-            todo = todo[trip.any(axis=1)]
-            if todo.size == 0:
-                break
-            lost[todo] |= trip[trip.any(axis=1)]
-            rho[todo], losses[todo] = self._chunked(state, [rows[i] for i in todo], lost[todo])
-            n_rows += todo.size
-        return rho, losses, n_rows
-
-    def _chunked(self, state: _State, rows: list[_Row], lost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``_solve`` on chunks of ``CHUNK`` rows ordered by where they act: a sweep's Jacobian spans the union of
-        its rows' buses, so chunks of similar rows solve faster (measured 1.5-2x on the 500 and 1000-row tables)."""
-        order = np.argsort([r.first for r in rows], kind="stable")
-        rho, losses = np.empty(lost.shape), np.empty(len(rows))
-        for part in np.array_split(order, -(-len(rows) // CHUNK)):
-            rho[part], losses[part] = self._solve(state, [rows[i] for i in part], lost[part])
-        return rho, losses
-
-    def _solve(self, state: _State, rows: list[_Row], lost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``_sweep``, halving the batch when the sweep refuses it so that a bad row marks only itself (NaN)."""
-        try:
-            return self._sweep(state, rows, lost)
-        except Exception as exc:
-            if len(rows) <= 1:
-                logger.debug("screen: the sweep refuses a row: %r", exc)
-                return np.full((len(rows), lost.shape[1]), np.nan), np.full(len(rows), np.nan)
-        h = len(rows) // 2
-        first, second = self._solve(state, rows[:h], lost[:h]), self._solve(state, rows[h:], lost[h:])
-        return np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])
-
-    def _sweep(self, state: _State, rows: list[_Row], lost: np.ndarray, flat: bool = False) -> tuple:
-        """One ScenarioSweep: rho (rows x lines; inf where a row splits the grid or diverges) and losses (MW).
-        ``lost``: lines out on top of each row; one the row itself sets goes out through a new TopoAction (the
-        sweep refuses a line in both a row's mask and its action). Rows started from the base state's voltages
-        that diverge or need most of the iterations are solved again from a flat start: on stressed states the
-        first start can diverge or land on another solution where grid2op's backend (started from a DC power
-        flow of the row) converges (measured: rho 17.5 instead of 6.7)."""
-        touched = lost & np.stack([r.touches for r in rows]) if lost.any() else lost
-        topos = [r.topo for r in rows]
-        for i in np.flatnonzero(touched.any(axis=1)):
-            set_bus, set_status = rows[i].set_bus.copy(), rows[i].set_status.copy()
-            set_bus[self._ends[0][touched[i]]] = set_bus[self._ends[1][touched[i]]] = 0
-            set_status[touched[i]] = -1
-            topos[i] = self._topo(set_bus, set_status)
-        out, n_lines = state.out | (lost & ~touched), len(state.grid.get_lines())  # grid2op lines: lines, trafos
-        sweep = self._ls.Sweep(state.grid)
-        sweep.change_algorithm(state.algo)
-        sweep.compute_gen_results = True
-        sweep.set_topo_actions(topos)
-        if any(r.redispatch is not None for r in rows):
-            shift = [np.zeros_like(state.gen_set) if r.redispatch is None else r.redispatch for r in rows]
-            sweep.modify_gen_p(state.gen_set + np.stack(shift))
-        if out.any():
-            sweep.set_contingency_lines(np.ascontiguousarray(out[:, :n_lines]))
-            if out.shape[1] > n_lines:
-                sweep.set_contingency_trafos(np.ascontiguousarray(out[:, n_lines:]))
-        v_init, max_it, tol = state.solve
-        sweep.compute(np.ones_like(v_init) if flat else v_init, max_it, tol)
-        converged, iters = np.asarray(sweep.converged_mask(), dtype=bool), np.asarray(sweep.get_row_nb_iter())
-        rho = np.where(converged[:, None], sweep.compute_flows() * 1000.0 / state.thermal, np.inf)  # kA -> A
-        losses = np.where(converged, sweep.get_gen_results()[..., 0].sum(axis=1) - state.load_total, np.inf)
-        again = np.flatnonzero((iters > 0) & (~converged | (iters >= max_it - 2)))  # 0 iterations: a split grid
-        if again.size and not flat:
-            rho[again], losses[again] = self._sweep(state, [rows[i] for i in again], lost[again], flat=True)
-        return rho, losses
