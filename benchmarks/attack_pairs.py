@@ -21,9 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
 from submission.rules import table_candidates  # noqa: E402
-from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from training.scenarios import make_env  # noqa: E402
 
 

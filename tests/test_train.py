@@ -17,7 +17,7 @@ from helpers import MODELS, env
 from submission.features import extract
 from submission.loader import load_agent, read_config
 from submission.policy import load_params
-from training import artifacts, episodes
+from training import artifacts, episodes, train_args
 from training import train as tr
 from training.artifacts import LOG_FIELDS, load_checkpoint
 from training.es import SharedNoiseTable
@@ -72,7 +72,7 @@ def test_help_explains_every_flag(capsys):
     with pytest.raises(SystemExit):
         tr.parse_args(["--help"])
     text = capsys.readouterr().out
-    docs = tr._field_docs()
+    docs = train_args.field_docs()
     for field in tr.Args.__dataclass_fields__:
         assert "--" + field.replace("_", "-") in text
         assert docs[field], f"Args.{field} has no docstring"

@@ -272,7 +272,8 @@ class RayPool:
         pairs = list(zip((int(i) for i in noise_indices), (tuple(s) for s in specs), strict=True))
         tasks = [(ref, i, sign, sigma, s) for i, s in pairs for sign in (1, -1)]
         halves = self.run("evaluate_side", tasks, [EpisodeSpec(*s).max_steps for _, s in pairs for _ in (1, -1)])
-        return [(i, pos[0], neg[0], pos[1] + neg[1]) for (i, _), pos, neg in zip(pairs, halves[::2], halves[1::2])]
+        together = zip(pairs, halves[::2], halves[1::2], strict=True)
+        return [(i, pos[0], neg[0], pos[1] + neg[1]) for (i, _), pos, neg in together]
 
     def validate(self, theta, specs) -> tuple[float, int]:
         ref = self.ray.put(np.asarray(theta, dtype=np.float32))
