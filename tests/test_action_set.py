@@ -19,6 +19,7 @@ from submission.features import DEFAULT_ATTRIBUTES, extract
 from submission.signature import grid_signature
 from tests.helpers import env
 from training import action_set as ab
+from training import table_folder
 from training.manifest import sha256
 from training.scenarios import make_env
 
@@ -304,7 +305,7 @@ def test_ranking_keeps_the_best_n(keep):
 
 def test_labels_by_hand(tmp_path):
     keys = ["c", "f", "d"]  # "d" never improves on do-nothing but its risks are labels all the same
-    ab.write_labels(tmp_path / "labels.npz", HAND_RECORDS, keys)
+    table_folder.write_labels(tmp_path / "labels.npz", HAND_RECORDS, keys)
     with np.load(tmp_path / "labels.npz", allow_pickle=False) as data:
         assert sorted(data.files) == ["do_nothing_risk", "features", "risks"]
         assert all(data[k].dtype == np.float32 for k in data.files)
@@ -513,7 +514,7 @@ class Stop(Exception):
 
 def test_resume_after_a_stop_between_the_two_writes_is_exact(builds, tmp_path, monkeypatch):
     work = tmp_path / "work"
-    write_atomic = ab.write_atomic
+    write_atomic = table_folder.write_atomic
     marked: list[str] = []
 
     def stop_before_marking_episode_1(path, text):
