@@ -1,4 +1,5 @@
-"""Rollout speed of the ES workers (training/workers.py): env steps per second, and the speed-up of more workers.
+"""Rollout speed of the ES workers (training/workers.py, training/pools.py): env steps per second, and the speed-up
+of more workers.
 
 Plays a few ES generations (mirrored pairs of the shipped agent, its config.json as it ships, with a fresh policy
 network, training seeds) with each worker count, on the same episode specs, and reports medians over generations.
@@ -37,9 +38,10 @@ if str(ROOT) not in sys.path:
 from submission.loader import read_config  # noqa: E402
 from training.episodes import draw_specs  # noqa: E402
 from training.es import SharedNoiseTable  # noqa: E402
+from training.pools import RayPool  # noqa: E402
 from training.scenarios import TRAIN_SEED_START, VALIDATION_SEED_START, make_env  # noqa: E402
 from training.train import model_folder, observation_features  # noqa: E402
-from training.workers import RayPool, RolloutWorker, scenario_counts  # noqa: E402
+from training.workers import RolloutWorker, scenario_counts  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -1,4 +1,4 @@
-"""The ES learner on Ray (training/workers.py ``RayPool``): shared noise, dynamic dispatch, lost actors.
+"""The ES learner on Ray (training/pools.py ``RayPool``): shared noise, dynamic dispatch, lost actors.
 
 One local Ray instance with 2 CPUs for the module. The crash tests run the CLI with 2 actors, one of which dies
 (``os._exit``) halfway through its first episode: Ray restarts it and retries the task, or (no restarts
@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 from test_train import GRID, TINY, model_copy, theta
 
+from training import pools as pool_module
 from training import train as tr
-from training import workers
 from training.artifacts import load_checkpoint
 from training.es import SharedNoiseTable
-from training.workers import EpisodeSpec, RayPool, RolloutWorker
+from training.pools import RayPool
+from training.workers import EpisodeSpec, RolloutWorker
 
 ray = pytest.importorskip("ray")
 TESTS = os.path.dirname(os.path.abspath(__file__))
@@ -135,8 +136,8 @@ def test_an_actor_dying_mid_generation_leaves_theta_unchanged(reference, monkeyp
         pools.append(RayPool(*args, worker=CrashOnce, crash_marker=str(tmp_path / "crashed"), **kwargs))
         return pools[-1]
 
-    monkeypatch.setattr(workers, "MAX_RESTARTS", restarts)
-    monkeypatch.setattr(workers, "MAX_TASK_RETRIES", restarts)
+    monkeypatch.setattr(pool_module, "MAX_RESTARTS", restarts)
+    monkeypatch.setattr(pool_module, "MAX_TASK_RETRIES", restarts)
     monkeypatch.setattr(tr, "RayPool", pool)
     out = run(reference, f"crash_{restarts}", "--workers", "2")
     assert (tmp_path / "crashed").is_file() and pools[0].replaced == (0 if restarts else 1)
@@ -152,13 +153,13 @@ class Doomed(Sleepy):
 
 
 def test_a_task_that_kills_every_actor_fails_after_a_few_attempts(tmp_path, monkeypatch):
-    monkeypatch.setattr(workers, "MAX_RESTARTS", 0)
-    monkeypatch.setattr(workers, "MAX_TASK_RETRIES", 0)
-    monkeypatch.setattr(workers, "MAX_RESUBMITS", 1)
+    monkeypatch.setattr(pool_module, "MAX_RESTARTS", 0)
+    monkeypatch.setattr(pool_module, "MAX_TASK_RETRIES", 0)
+    monkeypatch.setattr(pool_module, "MAX_RESUBMITS", 1)
     pool = RayPool(1, SharedNoiseTable(100, 0), worker=Doomed, marker=str(tmp_path / "slow"))
     try:
         with pytest.raises(
-            RuntimeError, match=f"rollout task 0 of evaluate_side failed {workers.MAX_RESUBMITS + 1} times"
+            RuntimeError, match=f"rollout task 0 of evaluate_side failed {pool_module.MAX_RESUBMITS + 1} times"
         ):
             pool.evaluate(np.ones(4, np.float32), [0], 0.1, [EpisodeSpec(0, 1, 0, 1)])
         assert pool.replaced == 1

@@ -38,16 +38,10 @@ from training.episodes import draw_specs, random_validation_specs, training_epis
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
 from training.maintenance import load_meta  # noqa: E402
 from training.model import normalisation_stats, params_to_flat  # noqa: E402
+from training.pools import LocalPool, RayPool  # noqa: E402
 from training.scenarios import VALIDATION_SEED_START, make_env, mixes  # noqa: E402
 from training.train_args import RUN_FLAGS, Args  # noqa: E402
-from training.workers import (  # noqa: E402
-    POLICY_KEYS,
-    EpisodeSpec,
-    LocalPool,
-    RayPool,
-    rollout_config,
-    scenario_counts,
-)
+from training.workers import POLICY_KEYS, EpisodeSpec, rollout_config, scenario_counts  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
