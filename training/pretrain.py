@@ -67,6 +67,17 @@ def load_labels(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def load_label_files(paths: Sequence[str | Path]) -> dict[str, np.ndarray]:
+    """``load_labels`` of each file, concatenated state by state (the same table and features in every file)."""
+    parts = [load_labels(p) for p in paths]
+    if not parts:
+        raise ValueError("no labels file given")
+    shapes = {(p["features"].shape[1], p["risks"].shape[1]) for p in parts}
+    if len(shapes) > 1:
+        raise ValueError(f"labels files {[str(p) for p in paths]} disagree on (features, actions): {sorted(shapes)}")
+    return {k: np.concatenate([p[k] for p in parts]) for k in ("features", "risks", "do_nothing_risk")}
+
+
 def beats_do_nothing(risks: np.ndarray, do_nothing_risk: np.ndarray) -> np.ndarray:
     """(n, a) bool: finite risk below do-nothing's (any finite risk where do-nothing, NaN, ends the game)."""
     dn = np.where(np.isnan(do_nothing_risk), np.inf, do_nothing_risk)[:, None]
@@ -151,7 +162,7 @@ def evaluate(policy: MLPPolicy, features: np.ndarray, resolved: np.ndarray) -> d
 
 
 def pretrain(
-    labels_path: str | Path,
+    labels_path: str | Path | Sequence[str | Path],
     out_path: str | Path,
     hidden: Sequence[int] = (64, 64, 64),
     epochs: int = 1000,
@@ -163,7 +174,7 @@ def pretrain(
     """Fit the policy on ``labels_path``, write ``out_path`` (weights.npz) and ``pretrain_report.json`` next to it.
 
     Args:
-        labels_path: ``labels.npz`` of ``training.action_set``.
+        labels_path: ``labels.npz`` of ``training.action_set`` (or ``training.labels``), or several, concatenated.
         out_path: where to write the weights (``PolicyNet.export_npz`` layout).
         hidden: the three hidden layer widths.
         epochs: full-batch Adam steps.
@@ -178,13 +189,15 @@ def pretrain(
     if epochs < 1 or lr <= 0:
         raise ValueError(f"epochs must be >= 1 and lr > 0, got {epochs} and {lr}")
     start = time.time()
-    labels = load_labels(labels_path)
+    paths = [Path(labels_path)] if isinstance(labels_path, (str, Path)) else [Path(p) for p in labels_path]
+    labels = load_label_files(paths)
     feats, risks, dn = labels["features"], labels["risks"], labels["do_nothing_risk"]
     targets, has_target = soft_targets(risks, dn, temperature)
     train, val = split_indices(len(feats), val_fraction, seed)
     fit_train, fit_val = train[has_target[train]], val[has_target[val]]
     if len(fit_train) == 0:
-        raise ValueError(f"{labels_path}: no training state has an action that beats do-nothing; nothing to learn")
+        names = ", ".join(map(str, paths))
+        raise ValueError(f"{names}: no training state has an action that beats do-nothing; nothing to learn")
 
     torch.manual_seed(seed)
     mean, std = normalisation_stats(feats[train])
@@ -202,8 +215,8 @@ def pretrain(
     policy = MLPPolicy({k: v for k, v in net.to_params().items()}, attributes=[])
     resolved = resolves(risks, dn)
     report = {
-        "labels": str(labels_path),
-        "labels_sha256": sha256(Path(labels_path)),
+        "labels": str(paths[0]) if len(paths) == 1 else [str(p) for p in paths],
+        "labels_sha256": sha256(paths[0]) if len(paths) == 1 else [sha256(p) for p in paths],
         "weights": str(out_path),
         "commit": git_commit(),
         "settings": {"hidden": list(hidden), "epochs": epochs, "lr": lr, "temperature": temperature,
@@ -240,7 +253,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         pass
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=Formatter)
-    p.add_argument("--labels", type=Path, required=True, help="labels.npz written by training.action_set")
+    p.add_argument(
+        "--labels", type=Path, nargs="+", required=True,
+        help="labels.npz written by training.action_set or training.labels; several are concatenated",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="weights.npz to write; pretrain_report.json goes beside")
     p.add_argument(
         "--hidden", type=int, nargs=3, default=[64, 64, 64], metavar="H", help="the three hidden layer widths"
