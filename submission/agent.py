@@ -177,7 +177,7 @@ class SASAgent(BaseAgent):
         return found
 
     # -- the search with the screen: sources propose, the screen scores, simulate confirms, the agent picks -----
-    def due_lines(self, obs: Any) -> list[int]:
+    def _due(self, obs: Any) -> list[int]:
         """The connected lines due for maintenance within the horizon: each candidate is screened under their loss."""
         t = np.asarray(obs.time_next_maintenance)
         due = (t > 0) & (t <= self.maintenance_horizon) & np.asarray(obs.line_status, dtype=bool)
@@ -191,7 +191,7 @@ class SASAgent(BaseAgent):
 
     def _decide_screened(self, obs: Any) -> tuple[Any, str, float | None]:
         """Do-nothing is screened first; only a step the screen does not call safe pays for simulating it."""
-        asp, plan = self.action_space, self.due_lines(obs)
+        asp, plan = self.action_space, self._due(obs)
         self._next_dispatch = None
         if np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7):
             # under redispatch the next step's setpoints are grid2op's to compute: one simulation tells them

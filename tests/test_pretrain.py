@@ -118,3 +118,12 @@ def test_bad_inputs_give_clear_errors(tmp_path, capsys):
         pt.pretrain(tmp_path / "flat.npz", tmp_path / "w.npz")
     assert pt.main(["--labels", str(tmp_path / "nope.npz"), "--out", str(tmp_path / "w.npz")]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_several_labels_files_are_concatenated(tmp_path):
+    a, b = synthetic_labels(tmp_path / "a.npz", seed=1), synthetic_labels(tmp_path / "b.npz", n_states=40, seed=2)
+    report = pt.pretrain([a, b], tmp_path / "w.npz", hidden=(8, 8, 8), epochs=5)
+    assert report["n_states"] == N_STATES + 40 and report["labels"] == [str(a), str(b)]
+    synthetic_labels(tmp_path / "c.npz", n_actions=N_ACTIONS + 1)
+    with pytest.raises(ValueError, match="disagree"):
+        pt.pretrain([a, tmp_path / "c.npz"], tmp_path / "w.npz")
