@@ -42,6 +42,9 @@ models=submission/models
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; the same episodes as seeds 0-9, no opponent): screen + confirm 3 73.85, + loss_margin 0.02 73.99; every episode to 575"
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set 'policy="learned"' --set k=100 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9, which the pre-training and ES also saw): learned K=100 with the screen 73.99, every episode to 575, 0.11 simulate/step (table order K=N: 73.99, 0.24 simulate/step)"
+# measured on validation seeds (README, "Track 2"): keep a topology the search played while it lowers the losses
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set revert_loss_margin=-0.1 \
+  --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): revert_loss_margin null 73.99, 0.5 73.99, 0.0 75.70, -0.1 77.72, -0.2 77.72, -1.0 77.72 (x1 002 79.99); no reverts at all (revert_rho 0) 77.72 (x1 002 79.99). Track 1 (validation 50000-50029): 0.0 60.18 against 61.80 without, -0.2 70.45 against 73.67 on 50000-50009: not set there"
 "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir "$models/l2rpn_neurips_2020_track2" \
   --init runs/pretrain_track2/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
   --validation-episodes 16 --out runs/es_track2_warm

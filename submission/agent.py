@@ -89,6 +89,8 @@ class SASAgent(BaseAgent):
         self.screen, self.n_confirm = screen, int(config["confirm"])
         self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
         self.loss_margin = float(config["loss_margin"])
+        margin = config["revert_loss_margin"]
+        self.revert_loss_margin = None if margin is None else float(margin)
         cap = int(config["lost_unitary_cap"])
         self.unitary = rules.UnitaryTopologies(action_space, cap) if cap and screen is not None else None
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
@@ -212,7 +214,7 @@ class SASAgent(BaseAgent):
             quiet = not rules.needs_action(obs, None if dn_sim is None else max(dn_sim, maint), self.rho_threshold)
         reconnect = [Candidate(lb, a) for lb, a in rules.reconnections(obs, asp, self.maintenance_horizon)]
         if quiet:
-            found = self._safe_step_screened(obs, reconnect, plan)
+            found = self._safe_step_screened(obs, reconnect, plan, float(dn.losses[0]))
         else:
             dn_risk = None if dn_sim is None else dn.confirmed(0, dn_sim)
             found = self._act_on_risk_screened(obs, reconnect, plan, dn_risk)
@@ -226,17 +228,34 @@ class SASAgent(BaseAgent):
         screened = self._screen(obs, candidates, plan)
         return confirm(obs, candidates, screened, self.evaluate, baseline, self.n_confirm, first_k, self.loss_margin)
 
-    def _safe_step_screened(self, obs: Any, reconnect: list, plan: list[int]) -> SearchResult | None:
+    def _safe_step_screened(self, obs: Any, reconnect: list, plan: list[int], dn_losses: float) -> SearchResult | None:
         """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch: each screened,
         the best confirmed, played only below the threshold (the revert threshold for the last two)."""
         found = self._confirm(obs, reconnect, plan, self.rho_threshold, first_k=len(reconnect))
         if found is None and float(np.nanmax(obs.rho)) < self.revert_rho:
-            reverts = [Candidate(label, action) for label, action in rules.reverts(obs, self.action_space)]
-            found = self._confirm(obs, reverts, plan, self.revert_rho, first_k=len(reverts))
+            found = self._revert_screened(obs, plan, dn_losses)
             if found is None and self.redispatch:
                 unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.action_space)]
                 found = self._confirm(obs, unwind, plan, self.revert_rho, first_k=len(unwind))
         return found
+
+    def _revert_screened(self, obs: Any, plan: list[int], dn_losses: float) -> SearchResult | None:
+        """The best revert to the reference topology below the revert threshold; with ``revert_loss_margin``, only
+        among those whose screened Joule losses exceed do-nothing's by at most the margin (a revert the screen
+        cannot model stays a candidate): a topology the search played that also lowered the losses is kept."""
+        reverts = [Candidate(label, action) for label, action in rules.reverts(obs, self.action_space)]
+        if not reverts or self.evaluate.exhausted:
+            return None
+        screened = self._screen(obs, reverts, plan)
+        if self.revert_loss_margin is not None and np.isfinite(dn_losses):
+            costly = np.isfinite(screened.losses) & (screened.losses > dn_losses + self.revert_loss_margin)
+            keep = np.flatnonzero(~costly)
+            reverts = [reverts[i] for i in keep]
+            screened = Screened(screened.risk[keep], screened.losses[keep], screened.maint[keep])
+        if not reverts:
+            return None
+        n = len(reverts)
+        return confirm(obs, reverts, screened, self.evaluate, self.revert_rho, self.n_confirm, n, self.loss_margin)
 
     def _act_on_risk_screened(
         self, obs: Any, reconnect: list, plan: list[int], dn_risk: float | None
