@@ -9,7 +9,7 @@ from helpers import MODELS, env
 
 from submission import screen as screen_module
 from submission.loader import load_agent
-from submission.rules import table_candidates
+from submission.rules import reverts, table_candidates
 from submission.screen import ScreenResult
 
 CASE14 = "l2rpn_case14_sandbox"
@@ -134,3 +134,34 @@ def test_unitary_topologies_near_an_overloaded_line_are_prefiltered():
     assert 0 < len(labels) <= 20 and len(set(labels)) == len(labels)
     obs.time_before_cooldown_sub[sorted(ends)] = 1
     assert list(unitary.candidates(obs, sorted(ends))) == []
+
+
+def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
+    e = env(CASE14)
+    quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
+    agents = {m: load_agent(e.action_space, MODELS / CASE14, {**quiet, "revert_loss_margin": m}) for m in
+              (None, 1e5, -1e5, 0.0)}  # fmt: skip
+    table = agents[None].table
+    e.set_id(0)
+    obs = e.reset(seed=10004)
+    moved = None
+    for i in range(len(table)):  # a table topology that keeps the grid up, then the substation's cooldown
+        _, _, done, info = obs.simulate(table[i])
+        if not done and not info["is_illegal"]:
+            moved = i
+            break
+    obs, _, done, _ = e.step(table[moved])
+    for _ in range(4):
+        obs, _, done, _ = e.step(e.action_space({}))
+    assert not done and reverts(obs, e.action_space)
+    labels = {}
+    for margin, agent in agents.items():
+        agent.reset(obs)
+        agent.act(obs, 0.0, False)
+        labels[margin] = agent.step_records[-1]["label"]
+    assert labels[None].startswith("revert:") and labels[1e5] == labels[None]  # a huge margin: reverts as before
+    assert labels[-1e5] == "do-nothing"  # no revert lowers the losses by 1e5 MW: the topology stays
+    screen = agents[0.0].screen
+    revert = dict(reverts(obs, e.action_space))[labels[None]]
+    losses = screen.score(obs, [e.action_space({}), revert]).losses
+    assert labels[0.0] == (labels[None] if losses[1] <= losses[0] else "do-nothing")
