@@ -84,6 +84,7 @@ class Screen:
         self._do_nothing, self._sim, self._slack_pos = action_space({}), None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
+        self._last_state: tuple = (None, None, None)  # (observation, what else the state depends on, the state)
         self._table, self._args = [self.convert(a) for a in table_actions], (action_space, table_actions, parameters)
         for i, row in enumerate(self._table):
             if row is not None:
@@ -214,6 +215,19 @@ class Screen:
         return row if np.array_equal(set_bus, row.set_bus) else self._row(set_bus, row.set_status, row.redispatch)
 
     def _state(self, obs: Any, next_dispatch: np.ndarray | None) -> State | None:
+        """``_new_state``, once per observation: the screens of one step (do-nothing, the action set, the rest of
+        the table, shifts) share it (grid2op's ``Simulator.set_state`` copies the observation, ~5 ms on track 2).
+        The observation is held, so that its ``id`` cannot come back as another's."""
+        inputs = (int(obs.current_step), None if next_dispatch is None else np.asarray(next_dispatch).tobytes(),
+                  self.approximate_redispatch)  # fmt: skip
+        held, held_inputs, state = self._last_state
+        if held is obs and held_inputs == inputs:
+            return state
+        state = self._new_state(obs, next_dispatch)
+        self._last_state = (obs, inputs, state)
+        return state
+
+    def _new_state(self, obs: Any, next_dispatch: np.ndarray | None) -> State | None:
         """The simulator put on the next step's forecast injections, or None when the screen cannot model them."""
         if self._sim is None or type(self._sim.current_obs) is not type(obs):
             self._sim = obs.get_simulator()

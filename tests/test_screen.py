@@ -288,3 +288,19 @@ def test_a_screen_copies_and_pickles_by_building_again(case14):
     expected = screen.score(obs, table.actions[:5], list(range(5))).risk
     for other in (copy.deepcopy(screen), pickle.loads(pickle.dumps(screen))):
         np.testing.assert_allclose(other.score(obs, table.actions[:5], list(range(5))).risk, expected, atol=1e-12)
+
+
+def test_the_screens_of_one_observation_share_its_state(case14, monkeypatch):
+    e, table, screen = case14
+    obs = stepped(e, 2, [None])
+    screen.score(obs, table.actions[:5], list(range(5)))  # the simulator exists from here on
+    calls, real = [], type(screen._sim).set_state
+    monkeypatch.setattr(type(screen._sim), "set_state", lambda sim, *a, **k: calls.append(1) or real(sim, *a, **k))
+    first = screen.score(obs, table.actions, list(range(len(table))))
+    again = screen.score(obs, table.actions[:5], list(range(5)))
+    assert calls == []  # the same state, no new one (a batch of other rows solves to the same rho within 1e-6)
+    np.testing.assert_allclose(again.risk, first.risk[:5], atol=1e-6, rtol=0)
+    later = stepped(e, 2, [None, None])
+    screen.score(later, table.actions[:5], list(range(5)))
+    assert calls == [1]  # another observation: its own state
+    assert_matches(later, screen.score(later, table.actions, list(range(len(table)))), table.actions)
