@@ -52,10 +52,6 @@ def replay(env, agent, seed: int, scenario: int, step: int):
     return obs
 
 
-def substations(action, sub_of_pos: np.ndarray) -> frozenset:
-    return frozenset(np.unique(sub_of_pos[np.asarray(action.set_bus) != 0]).tolist())
-
-
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     try:
@@ -70,8 +66,6 @@ def main(argv: list[str] | None = None) -> None:
     over = np.flatnonzero(obs.rho > 1.0)
     print(f"step {args.step}: max rho {obs.rho.max():.3f}; over 1: " + ", ".join(
         f"{env.name_line[i]} {obs.rho[i]:.3f}" for i in over))  # fmt: skip
-    cls = type(env.action_space)
-    sub_of_pos = np.repeat(np.arange(cls.n_sub), cls.sub_info)
     found = list(table_candidates(obs, agent.table, np.arange(len(agent.table)), env.action_space))
     labels, actions = [label for label, _ in found], [action for _, action in found]
     risk = agent.screen.score(obs, actions).risk
@@ -80,11 +74,11 @@ def main(argv: list[str] | None = None) -> None:
     order = np.argsort(risk, kind="stable")
     print(f"do-nothing {do_nothing:.3f}; {len(actions)} table actions, best: " + ", ".join(
         f"{labels[i]} {risk[i]:.3f}" for i in order[: args.show]))  # fmt: skip
-    subs = [substations(a, sub_of_pos) for a in actions]
+    subs = [int(agent.table.sub_ids[int(label.split(":", 1)[1])]) for label in labels]  # one substation each
     pairs, names = [], []
     for i in order[: args.firsts]:
         for j in range(len(actions)):
-            if j != i and not subs[i] & subs[j]:
+            if subs[i] != subs[j]:
                 pairs.append(actions[i] + actions[j])
                 names.append(f"{labels[i]} then {labels[j]}")
     pair_risk = agent.screen.score(obs, pairs).risk
