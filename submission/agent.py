@@ -222,10 +222,16 @@ class SASAgent(BaseAgent):
             return found.action, found.label, found.risk
         return self.do_nothing, "do-nothing", dn_sim
 
-    def _confirm(self, obs: Any, candidates: list, plan: list[int], baseline: float | None, first_k: int = 0):
+    def _confirm(
+        self, obs: Any, candidates: list, plan: list[int], baseline: float | None, first_k: int = 0, keep: Any = None
+    ) -> SearchResult | None:
+        """Screen ``candidates``, then confirm the best (``keep``: a filter of what was screened, indices to keep)."""
         if not candidates or self.evaluate.exhausted:
             return None
         screened = self._screen(obs, candidates, plan)
+        if keep is not None:
+            kept = keep(screened)
+            candidates, screened = [candidates[i] for i in kept], screened.subset(kept)
         return confirm(obs, candidates, screened, self.evaluate, baseline, self.n_confirm, first_k, self.loss_margin)
 
     def _safe_step_screened(self, obs: Any, reconnect: list, plan: list[int], dn_losses: float) -> SearchResult | None:
@@ -244,18 +250,14 @@ class SASAgent(BaseAgent):
         among those whose screened Joule losses exceed do-nothing's by at most the margin (a revert the screen
         cannot model stays a candidate): a topology the search played that also lowered the losses is kept."""
         reverts = [Candidate(label, action) for label, action in rules.reverts(obs, self.action_space)]
-        if not reverts or self.evaluate.exhausted:
-            return None
-        screened = self._screen(obs, reverts, plan)
+        keep = None
         if self.revert_loss_margin is not None and np.isfinite(dn_losses):
-            costly = np.isfinite(screened.losses) & (screened.losses > dn_losses + self.revert_loss_margin)
-            keep = np.flatnonzero(~costly)
-            reverts = [reverts[i] for i in keep]
-            screened = Screened(screened.risk[keep], screened.losses[keep], screened.maint[keep])
-        if not reverts:
-            return None
-        n = len(reverts)
-        return confirm(obs, reverts, screened, self.evaluate, self.revert_rho, self.n_confirm, n, self.loss_margin)
+            limit = dn_losses + self.revert_loss_margin
+
+            def keep(screened: Screened) -> np.ndarray:
+                return np.flatnonzero(~(np.isfinite(screened.losses) & (screened.losses > limit)))
+
+        return self._confirm(obs, reverts, plan, self.revert_rho, first_k=len(reverts), keep=keep)
 
     def _act_on_risk_screened(
         self, obs: Any, reconnect: list, plan: list[int], dn_risk: float | None

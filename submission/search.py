@@ -237,6 +237,10 @@ class Screened:
     losses: np.ndarray
     maint: np.ndarray
 
+    def subset(self, keep: np.ndarray) -> Screened:
+        """What was said of the candidates ``keep`` (indices), in that order."""
+        return Screened(self.risk[keep], self.losses[keep], self.maint[keep])
+
     def confirmed(self, i: int, simulated: float) -> float:
         """Candidate ``i``'s risk once ``obs.simulate`` gave its own max rho: the worse of it and maintenance's."""
         return float(max(simulated, self.maint[i] if np.isfinite(self.maint[i]) else 0.0))
