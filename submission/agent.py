@@ -89,8 +89,9 @@ class SASAgent(BaseAgent):
         self.screen, self.n_confirm = screen, int(config["confirm"])
         self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
         self.loss_margin = float(config["loss_margin"])
-        margin = config["revert_loss_margin"]
+        margin, gain = config["revert_loss_margin"], config["loss_topology_gain"]
         self.revert_loss_margin = None if margin is None else float(margin)
+        self.loss_topology_gain = None if gain is None else float(gain)
         cap = int(config["lost_unitary_cap"])
         self.unitary = rules.UnitaryTopologies(action_space, cap) if cap and screen is not None else None
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
@@ -235,15 +236,42 @@ class SASAgent(BaseAgent):
         return confirm(obs, candidates, screened, self.evaluate, baseline, self.n_confirm, first_k, self.loss_margin)
 
     def _safe_step_screened(self, obs: Any, reconnect: list, plan: list[int], dn_losses: float) -> SearchResult | None:
-        """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch: each screened,
-        the best confirmed, played only below the threshold (the revert threshold for the last two)."""
+        """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch, else (with
+        ``loss_topology_gain``) a topology that lowers the losses: each screened, the best confirmed, played only
+        below the threshold (the revert threshold for the last three)."""
         found = self._confirm(obs, reconnect, plan, self.rho_threshold, first_k=len(reconnect))
         if found is None and float(np.nanmax(obs.rho)) < self.revert_rho:
             found = self._revert_screened(obs, plan, dn_losses)
             if found is None and self.redispatch:
                 unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.action_space)]
                 found = self._confirm(obs, unwind, plan, self.revert_rho, first_k=len(unwind))
+            if found is None and self.loss_topology_gain is not None and np.isfinite(dn_losses):
+                found = self._lower_losses(obs, plan, dn_losses)
         return found
+
+    def _lower_losses(self, obs: Any, plan: list[int], dn_losses: float) -> SearchResult | None:
+        """A quiet step with nothing else to play: among the policy's top-K, the table topologies whose screened
+        Joule losses are below do-nothing's by ``loss_topology_gain`` MW or more and whose screened risk stays
+        below the revert threshold; the ``confirm`` lowest-loss of them are confirmed, the best played below the
+        revert threshold (the score pays for the losses: see README, "Track 2")."""
+        limit = dn_losses - float(self.loss_topology_gain)
+
+        def keep(screened: Screened) -> np.ndarray:
+            risk, losses = screened.risk, screened.losses
+            ok = np.flatnonzero(np.isfinite(risk) & (risk < self.revert_rho) & np.isfinite(losses) & (losses <= limit))
+            return ok[np.argsort(losses[ok], kind="stable")][: self.n_confirm]
+
+        table = self._table_candidates(obs, top_k(self.policy.scores(obs), self.k))
+        return self._confirm(obs, table, plan, self.revert_rho, keep=keep)
+
+    def _table_candidates(self, obs: Any, ranking: np.ndarray) -> list[Candidate]:
+        """The table actions of ``ranking`` the rules allow, in that order; a stripped action (disconnected
+        elements) is not the table's, so the screen converts it anew."""
+        candidates = []
+        for label, action in rules.table_candidates(obs, self.table, ranking, self.action_space):
+            index = int(label.split(":", 1)[1])
+            candidates.append(Candidate(label, action, index if action is self.table[index] else None))
+        return candidates
 
     def _revert_screened(self, obs: Any, plan: list[int], dn_losses: float) -> SearchResult | None:
         """The best revert to the reference topology below the revert threshold; with ``revert_loss_margin``, only
@@ -271,11 +299,8 @@ class SASAgent(BaseAgent):
         ranking = top_k(self.policy.scores(obs), len(self.table))
         top = set(int(i) for i in ranking[: self.k])
         first, rest = list(reconnect), []
-        for label, action in rules.table_candidates(obs, self.table, ranking, asp):
-            index = int(label.split(":", 1)[1])
-            # a stripped action (disconnected elements) is not the table's: the screen converts it anew
-            candidate = Candidate(label, action, index if action is self.table[index] else None)
-            (first if index in top else rest).append(candidate)
+        for candidate in self._table_candidates(obs, ranking):
+            (first if int(candidate.label.split(":", 1)[1]) in top else rest).append(candidate)
         n_top = len(first)  # the rows the screen cannot model are simulated only among these
         if self.widen_rho is not None and self.widen_rho <= 0:  # the whole table at once
             first, rest = first + rest, []

@@ -136,6 +136,30 @@ def test_unitary_topologies_near_an_overloaded_line_are_prefiltered():
     assert list(unitary.candidates(obs, sorted(ends))) == []
 
 
+def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet_step():
+    e = env(CASE14)
+    quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
+    agents = {g: load_agent(e.action_space, MODELS / CASE14, {**quiet, "loss_topology_gain": g}) for g in
+              (None, 0.0, 1e5)}  # fmt: skip
+    e.set_id(0)
+    obs = e.reset(seed=10004)
+    labels = {}
+    for gain, agent in agents.items():
+        agent.reset(obs)
+        agent.act(obs, 0.0, False)
+        labels[gain] = agent.step_records[-1]["label"]
+    assert labels[None] == labels[1e5] == "do-nothing"  # off, or a gain no topology reaches: nothing to play
+    agent = agents[0.0]
+    found = list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space))
+    screened = agent.screen.score(obs, [e.action_space({})] + [action for _, action in found])
+    losses = np.where(np.isfinite(screened.risk), screened.losses, np.inf)
+    assert losses[1:].min() < losses[0]  # case14 has a table topology that lowers the losses here
+    assert labels[0.0].startswith("table:") and agent.step_records[-1]["kind"] == "table"
+    chosen = [label for label, _ in found].index(labels[0.0])
+    assert losses[1 + chosen] < losses[0]
+    assert losses[1 + chosen] <= np.sort(losses[1:])[agent.n_confirm - 1]  # among the lowest-loss rows confirmed
+
+
 def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
     e = env(CASE14)
     quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
