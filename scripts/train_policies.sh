@@ -45,6 +45,9 @@ models=submission/models
 # measured on validation seeds (README, "Track 2"): keep a topology the search played while it lowers the losses
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set revert_loss_margin=-0.1 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): revert_loss_margin null 73.99, 0.5 73.99, 0.0 75.70, -0.1 77.72, -0.2 77.72, -1.0 77.72 (x1 002 79.99); no reverts at all (revert_rho 0) 77.72 (x1 002 79.99). Track 1 (validation 50000-50029): 0.0 60.18 against 61.80 without, -0.2 70.45 against 73.67 on 50000-50009: not set there"
+# measured on validation seeds (README, "Track 2"): on quiet steps, the top-K topology that lowers the losses
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set loss_topology_gain=0.1 \
+  --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): without 77.72; loss_topology_gain 0.05 80.03, 0.1 80.07 (0.13 simulate/step, act p99 91.8 ms); the whole table instead of the top-K: 0.1 80.21, 0.3 80.16 (573-626 screened rows/step, act p99 ~300 ms); every episode to 575. Track 1 (validation 50000-50009, whole table, with revert_loss_margin -0.1): 63.92 against 73.67: not set there"
 "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir "$models/l2rpn_neurips_2020_track2" \
   --init runs/pretrain_track2/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
   --validation-episodes 16 --out runs/es_track2_warm
