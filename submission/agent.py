@@ -21,6 +21,7 @@ import logging
 import math
 import time
 import traceback
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -224,7 +225,13 @@ class SASAgent(BaseAgent):
         return self.do_nothing, "do-nothing", dn_sim
 
     def _confirm(
-        self, obs: Any, candidates: list, plan: list[int], baseline: float | None, first_k: int = 0, keep: Any = None
+        self,
+        obs: Any,
+        candidates: list,
+        plan: list[int],
+        baseline: float | None,
+        first_k: int = 0,
+        keep: Callable[[Screened], np.ndarray] | None = None,
     ) -> SearchResult | None:
         """Screen ``candidates``, then confirm the best (``keep``: a filter of what was screened, indices to keep)."""
         if not candidates or self.evaluate.exhausted:

@@ -101,7 +101,7 @@ SCHEMA: dict[str, Key] = {
         None, _number(-1e6, 1e6, none=True), "revert only when its screened losses exceed do-nothing's by <= this (MW)"
     ),
     "loss_topology_gain": Key(
-        None, _number(0.0, 1e6, none=True), "quiet step: play the table topology lowering losses by >= this (MW)"
+        None, _number(0.0, 1e6, none=True), "screen on, quiet step: play a top-K topology lowering losses >= this (MW)"
     ),
     "lost_unitary_cap": Key(0, _integer(0, 100_000), "when lost: unitary topologies screened per substation"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
