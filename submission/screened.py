@@ -104,7 +104,7 @@ class ScreenedSearch:
         Joule losses are below do-nothing's by ``loss_topology_gain`` MW or more and whose screened risk stays
         below the revert threshold; the ``confirm`` lowest-loss of them are confirmed, the best played below the
         revert threshold (the score pays for the losses: see README, "Track 2")."""
-        limit = dn_losses - float(self.loss_topology_gain)
+        limit = dn_losses - self.loss_topology_gain
 
         def keep(screened: Screened) -> np.ndarray:
             risk, losses = screened.risk, screened.losses
