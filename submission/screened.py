@@ -120,7 +120,7 @@ class ScreenedSearch:
         candidates = []
         for label, action in rules.table_candidates(obs, self.table, ranking, self.action_space):
             index = int(label.split(":", 1)[1])
-            candidates.append(Candidate(label, action, index if action is self.table[index] else None))
+            candidates.append(Candidate(label, action, index if action is self.table[index] else None, index))
         return candidates
 
     def _revert_screened(self, obs: Any, plan: list[int], dn_losses: float) -> SearchResult | None:
@@ -150,7 +150,7 @@ class ScreenedSearch:
         top = set(int(i) for i in ranking[: self.k])
         first, rest = list(reconnect), []
         for candidate in self._table_candidates(obs, ranking):
-            (first if int(candidate.label.split(":", 1)[1]) in top else rest).append(candidate)
+            (first if candidate.row in top else rest).append(candidate)
         n_top = len(first)  # the rows the screen cannot model are simulated only among these
         if self.widen_rho is not None and self.widen_rho <= 0:  # the whole table at once
             first, rest = first + rest, []

@@ -212,11 +212,13 @@ SCREEN_SKIP_MARGIN = 0.05
 
 @dataclass
 class Candidate:
-    """One proposed action; ``table_index`` lets the screen reuse the table action's conversion."""
+    """One proposed action; ``table_index`` lets the screen reuse the table action's conversion; ``row`` is the
+    table row it was proposed from (a stripped action keeps its row but not the conversion)."""
 
     label: str
     action: Any
     table_index: int | None = None
+    row: int | None = None
 
 
 def maintenance_risk(contingency: np.ndarray) -> np.ndarray:
