@@ -33,6 +33,8 @@ models=submission/models
 # run D, the same with drawn maintenance (hard validation 89.52 -> 89.59, later iterations lower; not shipped):
 #   add --maintenance drawn --seed 40000 --out runs/es_track1_drawn \
 #     --maintenance-meta "$("$py" -c 'import grid2op, os; print(os.path.dirname(grid2op.__file__))')/data/l2rpn_neurips_2020_track2/x1/maintenance_meta.json"
+# run G, the command above at K = 20, where the policy matters more (hard validation 83.62 -> 84.09, whole validation
+# 67.59 against the K = 20 warm start's 67.57; not shipped): --train-k 20 --lr 0.005 --seed 45000 --out runs/es_track1_k20
 
 # ---- track 2 ----------------------------------------------------------------------------------------------------
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track2.npz \
