@@ -20,7 +20,10 @@ models=submission/models
 # measured on validation seeds (README, "How the screened search was chosen"): the screened search
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set screen=true --set confirm=3 --set widen_rho=1.0 \
   --why "evaluate.py --seeds 50000-50009 (validation): simulate-only 73.66 (3.76 simulate/step); screened, top-K first then the rest while max rho >= 1, confirm 3: 73.67 (1.03 simulate/step); whole table at once 70.45; attack-weighted risk 66.20; posture 59.92"
-# the warm start, as it ships (validation 50000-50009: 73.67, as the earlier ES weights; ES below: 73.61)
+# measured on validation seeds (README, "How the screened search was chosen"): the policy's top-100 first
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set k=100 \
+  --why "evaluate.py --seeds 50000-50009 (validation), the previous table: K=100 73.67, K=20 67.57, K=50 67.56, the whole table screened at once 70.45"
+# the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
   --validation-episodes 16 --out runs/es_track1_warm
