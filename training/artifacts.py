@@ -145,6 +145,8 @@ def append_log(path: Path, row: dict, keep_until: int | None = None) -> None:
 
 
 def plot_curve(log: Path, png: Path) -> None:
+    """The run's curve: the generation's fitness above; below, the validation return as a change from iteration 0's
+    (a gain of a few thousandths, as losses give, is invisible on the fitness scale)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -157,13 +159,19 @@ def plot_curve(log: Path, png: Path) -> None:
         pts = [(int(r["iteration"]), float(r[key])) for r in rows if r[key] not in ("", "nan")]
         return [p[0] for p in pts], [p[1] for p in pts]
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for key, style in (("mean_fitness", "-"), ("max_fitness", ":"), ("min_fitness", ":"), ("validation_return", "o-")):
-        ax.plot(*series(key), style, label=key.replace("_", " "))
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("episode return  Σ (1 − (losses + redispatch) / load)")
-    ax.legend()
-    ax.grid(alpha=0.3)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, height_ratios=(3, 2))
+    for key, style in (("mean_fitness", "-"), ("max_fitness", ":"), ("min_fitness", ":")):
+        top.plot(*series(key), style, label=key.replace("_", " "))
+    top.set_ylabel("episode return\nΣ (1 − (losses + redispatch) / load)")
+    top.legend()
+    it, val = series("validation_return")
+    if val:
+        bottom.plot(it, [v - val[0] for v in val], "o-", color="tab:red")
+        bottom.axhline(0.0, color="grey", lw=0.8)
+        bottom.set_ylabel(f"validation return − {val[0]:.4f}")
+    bottom.set_xlabel("iteration")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(png, dpi=100)
     plt.close(fig)
