@@ -56,3 +56,9 @@ models=submission/models
 "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir "$models/l2rpn_neurips_2020_track2" \
   --init runs/pretrain_track2/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
   --validation-episodes 16 --out runs/es_track2_warm
+# not shipped: ES on 96-step episodes from random starts (validation return +0.0017 to +0.0027 in three runs, seeds
+# 10000, 20000, 30000; whole validation episodes 80.07-80.10 against the warm start's 80.07). On a copy:
+#   "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir <copy of $models/l2rpn_neurips_2020_track2> \
+#     --init runs/pretrain_track2/weights.npz --iterations 20 --pairs 16 --sigma 0.02 --lr 0.005 --workers 2 \
+#     --episodes random --episode-steps 96 --validate-every 5 --validation-episodes 16 --seed 10000 \
+#     --out runs/es_track2_random
