@@ -88,8 +88,9 @@ def prefilter(obs: Any, sub: int, target: np.ndarray, where: slice) -> np.ndarra
     return np.where(connected, target, 0) if np.any(set_here & ~connected) else target
 
 
-def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[str, Any]]:
-    """Table actions in ``indices`` order, pre-filtered before any simulation (see :func:`prefilter`)."""
+def table_rows(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[int, Any]]:
+    """``(row, action)`` of the table rows in ``indices`` order, pre-filtered before any simulation (see
+    :func:`prefilter`); a row whose set_bus is stripped gets a new action, the others the table's own."""
     for index in indices:
         index = int(index)
         sub = int(table.sub_ids[index])
@@ -98,6 +99,12 @@ def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: An
         if kept is None:
             continue
         action = table[index] if kept is target else action_space({"set_bus": {"substations_id": [(sub, kept)]}})
+        yield index, action
+
+
+def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[str, Any]]:
+    """``(label, action)`` of :func:`table_rows`, labelled ``table:<row>``."""
+    for index, action in table_rows(obs, table, indices, action_space):
         yield f"table:{index}", action
 
 

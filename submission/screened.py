@@ -118,9 +118,9 @@ class ScreenedSearch:
         """The table actions of ``ranking`` the rules allow, in that order; a stripped action (disconnected
         elements) is not the table's, so the screen converts it anew."""
         candidates = []
-        for label, action in rules.table_candidates(obs, self.table, ranking, self.action_space):
-            index = int(label.split(":", 1)[1])
-            candidates.append(Candidate(label, action, index if action is self.table[index] else None, index))
+        for index, action in rules.table_rows(obs, self.table, ranking, self.action_space):
+            reuse = index if action is self.table[index] else None
+            candidates.append(Candidate(f"table:{index}", action, reuse, index))
         return candidates
 
     def _revert_screened(self, obs: Any, plan: list[int], dn_losses: float) -> SearchResult | None:
