@@ -209,6 +209,22 @@ def test_worker_mirrored_pair_at_zero_sigma_equals_validation(tmp_path):
     assert worker.speed()["env_steps"] == 60 and worker.speed()["rollout_s"] > 0
 
 
+def test_rollouts_play_without_the_wall_clock_budget_and_count_the_steps_over_it(tmp_path):
+    """A rollout is a pure function of its task: the shipped act budget (here 1 ms, which every searching step
+    outruns) does not cut its searches short, so the returns are those of the default budget; the steps over it
+    are counted."""
+    n_features = extract(env(GRID).reset(seed=0), read_config(model_copy(tmp_path))["features"]).size
+    net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, tmp_path / "model").table), (8, 8, 8))
+    spec, played = EpisodeSpec(1, 10001, 0, 20), {}
+    for name, ms in (("default", None), ("tight", 1.0)):
+        model = model_copy(tmp_path, name, **({} if ms is None else {"max_ms_per_step": ms}))
+        worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1))
+        assert worker.agent.evaluate.budget.max_ms is None
+        played[name] = (worker.evaluate_pair(net.get_flat(), 3, 0.05, spec), worker.speed()["over_budget_steps"])
+    assert played["tight"][0] == played["default"][0]
+    assert played["tight"][1] > 0 and played["default"][1] == 0
+
+
 def test_cost_fraction_counts_losses_and_redispatch():
     class Obs:
         gen_p = np.array([60.0, 42.0])
@@ -244,6 +260,41 @@ def test_harvest_keeps_the_first_draws_with_a_moment_in_order():
     args = SimpleNamespace(seed=10000, scan=288, lead=6, episode_steps=50)
     with pytest.raises(RuntimeError, match="critical moment"):
         episodes.training_episodes(np.random.default_rng(0), {None: (2, 100)}, lambda b: [None] * len(b), 2, args)
+
+
+def test_random_episodes_skip_draws_whose_do_nothing_prefix_ends_the_game(tmp_path):
+    """``--episodes random``: a draw handing over after do-nothing's game over would return 0 for both members of
+    its pair; it is not used. The worker's check is the rollout's own prefix, and the choice is batch-ordered."""
+    seen = []
+
+    def playable(batch):
+        seen.append(len(batch))
+        return [s.seed % 3 != 0 for s in batch]
+
+    draws = [EpisodeSpec(0, 10000 + i, 0, 30) for i in range(10)]
+    found, scanned = episodes.keep_playable(playable, draws, 4)
+    assert [s.seed for s in found] == [10000, 10001, 10003, 10004] and scanned == 8 and seen == [4, 4]
+    val = episodes.random_validation_episodes({None: (3, 575)}, playable, 4, 30)
+    assert all(s.seed % 3 for s in val) and val == [s for s in episodes.random_validation_specs({None: (3, 575)}, 6, 30)
+                                                   if s.seed % 3]  # fmt: skip
+    args = SimpleNamespace(seed=10000, episode_steps=30)
+    with pytest.raises(RuntimeError, match="do-nothing prefix"):
+        episodes.random_episodes(np.random.default_rng(0), {None: (2, 100)}, lambda b: [False] * len(b), 2, args)
+
+    model = model_copy(tmp_path)
+    n_features = extract(env(GRID).reset(seed=0), read_config(model)["features"]).size
+    net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, model).table), (8, 8, 8))
+    worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1))
+    grid, do_nothing, end = worker.envs[None], worker.envs[None].action_space({}), None
+    episodes.reset(grid, EpisodeSpec(0, 10000, 0, 2000))
+    for t in range(1, 2000):  # case14's do-nothing ends this series' game before its end
+        if grid.step(do_nothing)[2]:
+            end = t
+            break
+    assert end is not None
+    assert worker.playable(EpisodeSpec(0, 10000, end - 1, end + 30, warmup=end - 1))
+    late = EpisodeSpec(0, 10000, end, end + 30, warmup=end)
+    assert not worker.playable(late) and worker.play(late) == (0.0, 0)
 
 
 def test_critical_episode_hands_over_lead_steps_before_the_moment_the_do_nothing_scan_found(tmp_path):

@@ -26,6 +26,7 @@ from training.workers import POLICY_KEYS
 LOG_FIELDS = [
     "iteration", "mean_fitness", "max_fitness", "min_fitness", "fitness_std", "pairs_differing", "validation_return",
     "validation_steps", "mean_warmup", "draws_scanned", "scan_s", "episodes", "wall_s", "env_steps_per_s",
+    "over_budget_steps",
 ]  # fmt: skip
 CHECKPOINT = "checkpoint.npz"
 _RESERVED = ("meta_json", "iteration")  # checkpoint entries that are not the learner's arrays
@@ -100,9 +101,8 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
     data = {
         "env": args.env,
         "train_seeds": [args.seed, VALIDATION_SEED_START],
-        "validation_seeds": [VALIDATION_SEED_START, VALIDATION_SEED_START + args.validation_episodes]
-        if args.episodes == "random"
-        else f"{VALIDATION_SEED_START} + j for the j-th validation draw that has a critical moment",
+        "validation_seeds": f"{VALIDATION_SEED_START} + j for the j-th validation draw that "
+        + ("outlives its do-nothing prefix" if args.episodes == "random" else "has a critical moment"),
         "episodes": args.episodes,
         "lead": args.lead,
         "scan": args.scan,
@@ -116,6 +116,8 @@ def export(args: Any, template: dict, best_theta: np.ndarray, meta: dict) -> Pat
         "rollout_overrides": args.overrides,
         "rollout_config": trained,
         "exported_config": "the rollout config, with the learned policy (policy, weights, hidden)",
+        "act_budget": "max_ms_per_step is not applied in rollouts (each is a pure function of its task); "
+        "log.csv counts the steps per iteration that outran it (over_budget_steps)",
         "episode_steps": args.episode_steps,
         "best_validation_return": _finite(meta["best_validation"]),  # null: never validated (--iterations 0)
         "best_iteration": meta["best_iteration"],

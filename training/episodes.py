@@ -11,6 +11,9 @@ at hand-over is the one the scan saw, in any worker, on any retry. A draw whose 
 not used.
 
 Validation uses the same recipe on seeds >= 50000, fixed for a run; training draws seeds in [seed, 50000).
+
+``--episodes random`` hands over at the drawn offset itself; a draw whose do-nothing prefix ends the game before it
+(the agent would play nothing, and both members of a pair would return 0) is not used either.
 """
 
 from __future__ import annotations
@@ -107,6 +110,46 @@ def harvest(
     return found, scanned
 
 
+def keep_playable(playable: Any, draws: list[EpisodeSpec], wanted: int) -> tuple[list[EpisodeSpec], int]:
+    """The first ``wanted`` of ``draws`` whose do-nothing prefix survives to the hand-over, in order; and how many
+    draws were checked. ``playable(specs)`` gives a bool per spec (a worker pool's, in spec order); draws are
+    checked in batches of ``wanted``, so the choice does not depend on the number of workers."""
+    found: list[EpisodeSpec] = []
+    scanned = 0
+    while len(found) < wanted and scanned < len(draws):
+        batch = draws[scanned : scanned + wanted]
+        scanned += len(batch)
+        found += [spec for spec, ok in zip(batch, playable(batch), strict=True) if ok][: wanted - len(found)]
+    return found, scanned
+
+
+def random_episodes(
+    rng: np.random.Generator, counts: dict, playable: Any, n: int, args: Any
+) -> tuple[list[EpisodeSpec], int]:
+    """``n`` episodes of ``args.episode_steps`` agent steps from random offsets, on training seeds in
+    ``[args.seed, 50000)``, each with a do-nothing prefix that survives to its offset; (specs, draws checked)."""
+    drawn = getattr(args, "maintenance", "dataset") == "drawn"
+    steps, high = args.episode_steps, VALIDATION_SEED_START
+    draws = draw_specs(rng, counts, MAX_DRAWS_PER_EPISODE * n, steps, args.seed, high, drawn)
+    specs, scanned = keep_playable(playable, draws, n)
+    if len(specs) < n:
+        raise RuntimeError(
+            f"only {len(specs)} of {n} training draws outlived their do-nothing prefix ({scanned} checked)"
+        )
+    return specs, scanned
+
+
+def random_validation_episodes(counts: dict, playable: Any, n: int, steps: int) -> list[EpisodeSpec]:
+    """``n`` fixed validation episodes from random offsets (``--episodes random``): the first of
+    :func:`random_validation_specs` whose do-nothing prefix survives to the hand-over."""
+    specs, scanned = keep_playable(playable, random_validation_specs(counts, MAX_DRAWS_PER_EPISODE * n, steps), n)
+    if len(specs) < n:
+        raise RuntimeError(
+            f"only {len(specs)} of {n} validation draws outlived their do-nothing prefix ({scanned} checked)"
+        )
+    return specs
+
+
 def training_episodes(
     rng: np.random.Generator, counts: dict, moments: Any, n: int, args: Any
 ) -> tuple[list[EpisodeSpec], int]:
@@ -135,7 +178,8 @@ def validation_episodes(counts: dict, moments: Any, n: int, args: Any) -> list[E
 
 
 def random_validation_specs(counts: dict, n: int, steps: int) -> list[EpisodeSpec]:
-    """Fixed whole validation episodes from a random start (``--episodes random``): seeds 50000, 50001, …"""
+    """Fixed validation draws from a random start: seeds 50000, 50001, …; the first ``m`` are the same for any
+    ``n`` >= ``m``."""
     rng = np.random.default_rng(VALIDATION_SEED_START)
     specs = draw_specs(rng, counts, n, steps, VALIDATION_SEED_START, VALIDATION_SEED_START + 1)
     return [s._replace(seed=VALIDATION_SEED_START + j) for j, s in enumerate(specs)]

@@ -47,6 +47,9 @@ class LocalPool:
     def moments(self, specs, scan) -> list[int | None]:
         return [self.worker.critical_moment(s, scan) for s in specs]
 
+    def playable(self, specs) -> list[bool]:
+        return [self.worker.playable(s) for s in specs]
+
     def info(self) -> list[dict[str, Any]]:
         return [self.worker.info()]
 
@@ -108,6 +111,9 @@ class RayPool:
     def moments(self, specs, scan) -> list[int | None]:
         costs = [EpisodeSpec(*s).start + int(scan) for s in specs]
         return self.run("critical_moment", [(tuple(s), int(scan)) for s in specs], costs)
+
+    def playable(self, specs) -> list[bool]:
+        return self.run("playable", [(tuple(s),) for s in specs], [EpisodeSpec(*s).warmup for s in specs])
 
     def _submit(self, actor: Any, method: str, args: tuple) -> Any:
         return getattr(actor, method).remote(*args)

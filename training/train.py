@@ -34,12 +34,12 @@ from submission.features import extract  # noqa: E402
 from submission.policy import load_params  # noqa: E402
 from training import train_args  # noqa: E402
 from training.artifacts import CHECKPOINT, append_log, export, load_checkpoint, plot_curve, save_checkpoint  # noqa: E402
-from training.episodes import draw_specs, random_validation_specs, training_episodes, validation_episodes  # noqa: E402
+from training.episodes import random_episodes, random_validation_episodes, training_episodes, validation_episodes  # noqa: E402
 from training.es import Adam, SharedNoiseTable, es_gradient  # noqa: E402
 from training.maintenance import load_meta  # noqa: E402
 from training.model import normalisation_stats, params_to_flat  # noqa: E402
 from training.pools import LocalPool, RayPool  # noqa: E402
-from training.scenarios import VALIDATION_SEED_START, make_env, mixes  # noqa: E402
+from training.scenarios import make_env, mixes  # noqa: E402
 from training.train_args import RUN_FLAGS, Args  # noqa: E402
 from training.workers import POLICY_KEYS, EpisodeSpec, rollout_config, scenario_counts  # noqa: E402
 
@@ -140,11 +140,12 @@ class Learner:
         if args.episodes == "critical":
             specs, scanned = training_episodes(self.rng, counts, lambda b: pool.moments(b, args.scan), args.pairs, args)
         else:
-            low, high, drawn = args.seed, VALIDATION_SEED_START, args.maintenance == "drawn"
-            specs = draw_specs(self.rng, counts, args.pairs, args.episode_steps, low, high, drawn)
+            specs, scanned = random_episodes(self.rng, counts, pool.playable, args.pairs, args)
         scan_s, start = time.perf_counter() - start, time.perf_counter()
+        pool.reset_speed()
         results = pool.evaluate(self.theta, indices, args.sigma, specs)
         wall = time.perf_counter() - start
+        over_budget = sum(int(s["over_budget_steps"]) for s in pool.speed())
         assert [r[0] for r in results] == indices.tolist(), "workers returned pairs out of order"
         r_pos = np.array([r[1] for r in results], dtype=np.float64)
         r_neg = np.array([r[2] for r in results], dtype=np.float64)
@@ -164,6 +165,7 @@ class Learner:
             "draws_scanned": scanned,
             "scan_s": scan_s,
             "env_steps_per_s": steps / wall,
+            "over_budget_steps": over_budget,  # agent steps the shipped act budget would have cut short
         }
 
 
@@ -219,7 +221,7 @@ def train_loop(args: Args, learner: Learner, pool: Any, noise: SharedNoiseTable,
     if args.episodes == "critical":
         val_specs = validation_episodes(counts, lambda b: pool.moments(b, args.scan), args.validation_episodes, args)
     else:
-        val_specs = random_validation_specs(counts, args.validation_episodes, args.episode_steps)
+        val_specs = random_validation_episodes(counts, pool.playable, args.validation_episodes, args.episode_steps)
     if learner.iteration == 0:
         t0 = time.perf_counter()
         value = learner.validate(pool, val_specs)

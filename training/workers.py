@@ -6,8 +6,11 @@ unless the learner passes explicit ``overrides`` (recorded in the checkpoint and
 trained). Only the agent's ``policy`` is swapped, for an ``MLPPolicy`` at θ ± σε. Each task is a pure function of
 its inputs: ``evaluate_pair(θ, i, σ, spec)`` plays the *same* episode at θ + σε_i and θ − σε_i (mirrored sampling,
 common random numbers), ``evaluate_theta(θ, spec)`` plays it at θ. So a retried or re-submitted task gives the same
-numbers, whichever worker runs it. (One caveat: the agent's wall-clock budget ``max_ms_per_step``; when it binds,
-the search depends on the machine's speed.)
+numbers, whichever worker runs it. For that the rollouts play without the agent's one dependence on the wall clock,
+its act budget ``max_ms_per_step`` (a step that outran it would end its search early, so a loaded machine could
+change a decision and a return); its call limits stay. Each worker counts the agent steps that took longer than
+that budget (``speed()["over_budget_steps"]``; ``log.csv`` has them per iteration): where the shipped agent would
+have stopped its search early.
 
 Fitness, stated once (ES maximises it): the episode return
 
@@ -105,6 +108,8 @@ class RolloutWorker:
         first = next(iter(self.envs.values()))
         self.config = rollout_config(model_dir, overrides)
         self.agent = load_agent(first.action_space, model_dir, overrides=overrides, parameters=first.parameters)
+        self.budget_ms = self.agent.evaluate.budget.max_ms  # the shipped budget, only counted against here
+        self.agent.evaluate.budget.max_ms = None  # a pure function of the task, whatever the machine's load
         self.template = {k: np.asarray(v) for k, v in template.items()}
         self.policy = MLPPolicy(self.template, self.config["features"])
         if self.policy.n_actions != len(self.agent.table):
@@ -114,6 +119,7 @@ class RolloutWorker:
         self.noise = noise if is_table else SharedNoiseTable.wrap(np.asarray(noise), noise_seed)
         self.env_steps = 0
         self.rollout_s = 0.0
+        self.over_budget_steps = 0
 
     def _env(self, spec: EpisodeSpec) -> Any:
         """The env (of ``spec``'s mix) that plays ``spec``: with drawn maintenance when the spec asks for it."""
@@ -149,7 +155,20 @@ class RolloutWorker:
             steps += 1
             total += 1.0 - cost_fraction(obs)
         self.rollout_s += time.perf_counter() - start
+        if self.budget_ms is not None:
+            self.over_budget_steps += sum(s * 1000.0 > self.budget_ms for s in self.agent.act_seconds)
         return total, steps
+
+    def playable(self, spec: EpisodeSpec) -> bool:
+        """Whether do-nothing survives ``spec``'s prefix (its ``warmup`` steps), so that the agent plays at all."""
+        spec = EpisodeSpec(*spec)
+        env = self._env(spec)
+        reset(env, spec)
+        do_nothing = env.action_space({})
+        for _ in range(spec.warmup):
+            if env.step(do_nothing)[2]:
+                return False
+        return True
 
     def critical_moment(self, spec: EpisodeSpec, scan: int) -> int | None:
         """``training.episodes.first_critical_step`` of ``spec`` at the agent's threshold (do-nothing only)."""
@@ -183,8 +202,9 @@ class RolloutWorker:
         return {"config": self.config, "pid": os.getpid(), "noise_size": self.noise.size, "noise_mapped": shared}
 
     def speed(self) -> dict[str, float]:
-        """Env steps played and seconds spent inside rollouts since the worker was built (or last reset)."""
-        return {"env_steps": self.env_steps, "rollout_s": self.rollout_s}
+        """Env steps played, seconds spent inside rollouts and agent steps over the shipped act budget since the
+        worker was built (or last reset)."""
+        return {"env_steps": self.env_steps, "rollout_s": self.rollout_s, "over_budget_steps": self.over_budget_steps}
 
     def reset_speed(self) -> None:
-        self.env_steps, self.rollout_s = 0, 0.0
+        self.env_steps, self.rollout_s, self.over_budget_steps = 0, 0.0, 0
