@@ -102,10 +102,15 @@ def table_rows(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> 
         yield index, action
 
 
+def table_label(index: int) -> str:
+    """The label of table row ``index`` in the agent's records (``table:<row>``)."""
+    return f"table:{index}"
+
+
 def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[str, Any]]:
-    """``(label, action)`` of :func:`table_rows`, labelled ``table:<row>``."""
+    """``(label, action)`` of :func:`table_rows`, labelled by :func:`table_label`."""
     for index, action in table_rows(obs, table, indices, action_space):
-        yield f"table:{index}", action
+        yield table_label(index), action
 
 
 def neighbourhood(obs: Any, action_space: Any, lines: np.ndarray) -> list[int]:

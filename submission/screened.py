@@ -120,7 +120,7 @@ class ScreenedSearch:
         candidates = []
         for index, action in rules.table_rows(obs, self.table, ranking, self.action_space):
             reuse = index if action is self.table[index] else None
-            candidates.append(Candidate(f"table:{index}", action, reuse, index))
+            candidates.append(Candidate(rules.table_label(index), action, reuse, index))
         return candidates
 
     def _revert_screened(self, obs: Any, plan: list[int], dn_losses: float) -> SearchResult | None:
