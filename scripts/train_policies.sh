@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Produce the policies of the model folders as they ship (see each model folder's MANIFEST.json: stages
 # "configure" and "training"). Needs the tables of scripts/build_tables.sh in submission/models (committed).
-# What ships on both tracks is the imitation warm start (training.pretrain, bit-identical on rerun), exported through
-# the ES trainer with --iterations 0; the ES runs below the "not shipped" lines were measured and lost on whole
-# validation episodes (README, "Training the policy"). ES checkpoints every iteration: after an interruption, rerun
-# the failed train command with --resume.
-# Wall times measured here (2 cores): pre-training 2-6 s each, an export seconds, the track-1 ES run ~10 min.
+# Track 1 ships the imitation warm start (training.pretrain, bit-identical on rerun), exported through the ES trainer
+# with --iterations 0; its ES runs (the "not shipped" lines) did not beat it on whole validation episodes. Track 2
+# ships ES from its warm start (README, "Training the policy"). ES checkpoints every iteration: after an
+# interruption, rerun the failed train command with --resume.
+# Wall times measured here (2 cores): pre-training 2-6 s each, an export seconds, the track-1 ES run ~10 min, the
+# track-2 one ~72 min with 1 worker (on a slow day of this machine).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 py=${PYTHON:-.venv/bin/python}
@@ -53,12 +54,17 @@ models=submission/models
 # measured on validation seeds (README, "Track 2"): on quiet steps, the top-K topology that lowers the losses
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set loss_topology_gain=0.1 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): without 77.72; loss_topology_gain 0.05 80.03, 0.1 80.07 (0.13 simulate/step, act p99 91.8 ms); the whole table instead of the top-K: 0.1 80.21, 0.3 80.16 (573-626 screened rows/step, act p99 ~300 ms); every episode to 575. Track 1 (validation 50000-50009, whole table, with revert_loss_margin -0.1): 63.92 against 73.67: not set there"
+# ES, the shipped agent in the loop, 96-step episodes from random starts: the best validated θ (iteration 15) ships.
+# Validation seeds 50000-50001 (whole episodes; no opponent, so the same episodes as seeds 0-9, which training also
+# plays): warm start 80.04, this run 80.07, the same command with --seed 20000 80.07 (README, "Training the policy").
+# ~72 min with 1 worker here (a pure function of its flags: --workers 2 gives the same θ, faster); it exports into
+# the model folder at its end. This release ran it with --model-dir on a copy and --init given as an absolute path,
+# then exported into the model folder with the same flags and --export (MANIFEST.json records that command).
 "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir "$models/l2rpn_neurips_2020_track2" \
-  --init runs/pretrain_track2/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
-  --validation-episodes 16 --out runs/es_track2_warm
-# not shipped: ES on 96-step episodes from random starts (validation return +0.0017 to +0.0027 in three runs, seeds
-# 10000, 20000, 30000; whole validation episodes 80.07-80.10 against the warm start's 80.07). On a copy:
+  --init runs/pretrain_track2/weights.npz --iterations 15 --pairs 16 --sigma 0.02 --lr 0.005 --workers 2 \
+  --episodes random --episode-steps 96 --validate-every 5 --validation-episodes 16 --seed 10000 \
+  --out runs/es_track2
+# the warm start alone (shipped until this release), exported on a copy of the model folder:
 #   "$py" -m training.train --env l2rpn_neurips_2020_track2 --model-dir <copy of $models/l2rpn_neurips_2020_track2> \
-#     --init runs/pretrain_track2/weights.npz --iterations 20 --pairs 16 --sigma 0.02 --lr 0.005 --workers 2 \
-#     --episodes random --episode-steps 96 --validate-every 5 --validation-episodes 16 --seed 10000 \
-#     --out runs/es_track2_random
+#     --init runs/pretrain_track2/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
+#     --validation-episodes 16 --out runs/es_track2_warm
