@@ -90,37 +90,42 @@ def draw_specs(
     return specs
 
 
+def first_in_batches(check: Any, draws: list[EpisodeSpec], wanted: int, accept: Any) -> tuple[list[EpisodeSpec], int]:
+    """The first ``wanted`` specs ``accept(spec, result)`` makes of ``draws`` (None: the draw is not used), in
+    order, and how many draws were checked. ``check(specs)`` gives one result per spec (a worker pool's, in spec
+    order); draws are checked in batches of ``wanted``, so the choice does not depend on the number of workers."""
+    found: list[EpisodeSpec] = []
+    scanned = 0
+    while len(found) < wanted and scanned < len(draws):
+        batch = draws[scanned : scanned + wanted]
+        scanned += len(batch)
+        for spec, result in zip(batch, check(batch), strict=True):
+            kept = accept(spec, result)
+            if kept is not None and len(found) < wanted:
+                found.append(kept)
+    return found, scanned
+
+
 def harvest(
     moments: Any, draws: list[EpisodeSpec], wanted: int, lead: int, horizon: int
 ) -> tuple[list[EpisodeSpec], int]:
     """The first ``wanted`` of ``draws`` that have a critical moment, as episodes handing over ``lead`` steps
     before it (or at the start of the series) and lasting ``horizon`` agent steps; and how many draws were scanned.
+    ``moments(specs)`` gives each spec's :func:`first_critical_step` (see :func:`first_in_batches`)."""
 
-    ``moments(specs)`` gives each spec's :func:`first_critical_step` (a worker pool's, in spec order); draws are
-    scanned in batches of ``wanted``, so the choice does not depend on the number of workers."""
-    found: list[EpisodeSpec] = []
-    scanned = 0
-    while len(found) < wanted and scanned < len(draws):
-        batch = draws[scanned : scanned + wanted]
-        scanned += len(batch)
-        for spec, t in zip(batch, moments(batch), strict=True):
-            if t is not None and len(found) < wanted:
-                warmup = max(0, int(t) - lead)
-                found.append(spec._replace(warmup=warmup, max_steps=warmup + horizon))
-    return found, scanned
+    def hand_over(spec: EpisodeSpec, t: int | None) -> EpisodeSpec | None:
+        if t is None:
+            return None
+        warmup = max(0, int(t) - lead)
+        return spec._replace(warmup=warmup, max_steps=warmup + horizon)
+
+    return first_in_batches(moments, draws, wanted, hand_over)
 
 
 def keep_playable(playable: Any, draws: list[EpisodeSpec], wanted: int) -> tuple[list[EpisodeSpec], int]:
     """The first ``wanted`` of ``draws`` whose do-nothing prefix survives to the hand-over, in order; and how many
-    draws were checked. ``playable(specs)`` gives a bool per spec (a worker pool's, in spec order); draws are
-    checked in batches of ``wanted``, so the choice does not depend on the number of workers."""
-    found: list[EpisodeSpec] = []
-    scanned = 0
-    while len(found) < wanted and scanned < len(draws):
-        batch = draws[scanned : scanned + wanted]
-        scanned += len(batch)
-        found += [spec for spec, ok in zip(batch, playable(batch), strict=True) if ok][: wanted - len(found)]
-    return found, scanned
+    draws were checked. ``playable(specs)`` gives a bool per spec (see :func:`first_in_batches`)."""
+    return first_in_batches(playable, draws, wanted, lambda spec, ok: spec if ok else None)
 
 
 def random_episodes(
