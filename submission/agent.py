@@ -88,8 +88,7 @@ class SASAgent(ScreenedSearch, BaseAgent):
         self.unitary = rules.UnitaryTopologies(action_space, cap) if cap and screen is not None else None
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
         caps = [c for c in (config["max_simulate_per_step"], per_step) if c is not None]
-        budget = Budget(min(caps) if caps else None, float(config["max_ms_per_step"]))
-        self.evaluate = Evaluator(budget, overflow_penalty=float(config["overflow_penalty"]))
+        self.evaluate = Evaluator(Budget(min(caps) if caps else None, float(config["max_ms_per_step"])))
         self.do_nothing = action_space({})
         self.rng = np.random.default_rng(0)
         self.reset(None)

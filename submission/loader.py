@@ -94,8 +94,7 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     table = ActionTable(model_dir / config["table"], action_space)
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
-    penalty = float(config["overflow_penalty"])
-    screen = Screen.build(action_space, table.actions, parameters, penalty) if config["screen"] else None
+    screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
     return SASAgent(action_space, table, policy, config, limits, screen)
 
 

@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from .search import protection_counter
 from .sweep import Row, State, Sweeper, initial_voltages
 
 logger = logging.getLogger(__name__)
@@ -36,19 +35,11 @@ def _warn_once(why: str) -> None:
         logger.warning("screen: %s", why)
 
 
-def row_risk(
-    rho: np.ndarray, counter: np.ndarray | None = None, overflow_penalty: float = 0.0, soft: float = 1.0
-) -> np.ndarray:
-    """``search.risk`` of each row of a (rows, lines) rho matrix: max rho; a row with a non-finite rho is inf.
-    ``counter``: the lines' protection counters before the step; with ``overflow_penalty``, a line above the soft
-    overflow threshold after the step counts as rho + penalty x (counter + 1), the counter grid2op then shows."""
+def row_risk(rho: np.ndarray) -> np.ndarray:
+    """``search.risk`` of each row of a (rows, lines) rho matrix: max rho; a row with a non-finite rho is inf."""
     rho = np.asarray(rho, dtype=np.float64)
-    finite = np.all(np.isfinite(rho), axis=-1)
-    if overflow_penalty and counter is not None:
-        with np.errstate(invalid="ignore"):
-            rho = rho + overflow_penalty * np.where(rho > soft, np.asarray(counter, dtype=np.float64) + 1.0, 0.0)
     top = rho.max(axis=-1, initial=-np.inf)
-    return np.where(finite & (rho.shape[-1] > 0), top, np.inf)
+    return np.where(np.all(np.isfinite(rho), axis=-1) & (rho.shape[-1] > 0), top, np.inf)
 
 
 @dataclass
@@ -76,16 +67,8 @@ class Screen:
     #: confirms; off, such rows are unsupported.
     approximate_redispatch = False
 
-    def __init__(
-        self,
-        action_space: Any,
-        table_actions: list,
-        ls: SimpleNamespace,
-        parameters: Any,
-        overflow_penalty: float = 0.0,
-    ) -> None:
+    def __init__(self, action_space: Any, table_actions: list, ls: SimpleNamespace, parameters: Any) -> None:
         self._ls, self._space, cls = ls, action_space, type(action_space)
-        self.overflow_penalty = float(overflow_penalty)
         self._ends = (np.asarray(cls.line_or_pos_topo_vect), np.asarray(cls.line_ex_pos_topo_vect))
         self._is_line = np.isin(np.arange(cls.dim_topo), np.concatenate(self._ends))
         self._sub_starts = np.concatenate([[0], np.cumsum(cls.sub_info)[:-1]])  # topo_vect is by substation
@@ -97,13 +80,12 @@ class Screen:
         protections = None if p is None or p.NO_OVERFLOW_DISCONNECTION else (
             float(p.SOFT_OVERFLOW_THRESHOLD), float(p.HARD_OVERFLOW_THRESHOLD), int(p.NB_TIMESTEP_OVERFLOW_ALLOWED)
         )  # fmt: skip
-        self._flows, self._soft = Sweeper(ls, cls, protections), 1.0 if protections is None else protections[0]
+        self._flows = Sweeper(ls, cls, protections)
         self._do_nothing, self._sim, self._slack_pos = action_space({}), None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
         self._last_state: tuple = (None, None, None)  # (observation, what else the state depends on, the state)
-        self._table = [self.convert(a) for a in table_actions]
-        self._args = (action_space, table_actions, parameters, overflow_penalty)
+        self._table, self._args = [self.convert(a) for a in table_actions], (action_space, table_actions, parameters)
         for i, row in enumerate(self._table):
             if row is not None:
                 row.index = i
@@ -119,15 +101,12 @@ class Screen:
         return (type(self).build, self._args)
 
     @classmethod
-    def build(
-        cls, action_space: Any, table_actions: list, parameters: Any = None, overflow_penalty: float = 0.0
-    ) -> Screen | None:
+    def build(cls, action_space: Any, table_actions: list, parameters: Any = None) -> Screen | None:
         """The screen of ``action_space``'s grid with ``table_actions`` converted once; None (and one warning that
         says why) when lightsim2grid cannot be imported or used: the search then simulates alone.
 
         ``parameters``: the environment's grid2op ``Parameters`` (``env.parameters``), whose overflow protections
-        ``obs.simulate`` plays; None: protections not modelled (rows read their flows before any trip).
-        ``overflow_penalty``: the risk's (``row_risk``), as the search's ``Evaluator`` has it."""
+        ``obs.simulate`` plays; None: protections not modelled (rows read their flows before any trip)."""
         try:
             from lightsim2grid import LightSimBackend
             from lightsim2grid.lightsim2grid_cpp import ElementType, ScenarioSweepCPP, TopoAction
@@ -137,7 +116,7 @@ class Screen:
         ls = SimpleNamespace(LightSimBackend=LightSimBackend, ElementType=ElementType, TopoAction=TopoAction)
         ls.Sweep = ScenarioSweepCPP
         try:
-            return cls(action_space, list(table_actions), ls, parameters, overflow_penalty)
+            return cls(action_space, list(table_actions), ls, parameters)
         except Exception as exc:
             _warn_once(f"lightsim2grid is unusable here ({exc!r}); candidates are simulated one by one")
             return None
@@ -271,13 +250,13 @@ class Screen:
         out = (np.asarray(obs.time_next_maintenance) == 1) & status
         out_pos = np.zeros(self._is_line.size, dtype=bool)
         out_pos[self._ends[0][out]] = out_pos[self._ends[1][out]] = True
-        counter = protection_counter(obs)
+        counter = getattr(obs, "timestep_protection_engaged", obs.timestep_overflow)
         v_init = initial_voltages(backend.V, obs.topo_vect, self._sub_id, self._space.n_sub)
         return State(
             grid, (v_init, int(backend.max_it), max(float(backend.tol), TOLERANCE)),
             backend.get_algo_types()[0],
             np.asarray(obs.thermal_limit, dtype=np.float64), np.asarray(obs.topo_vect), status, gen_set, room,
-            float(np.sum(load_p)), out, out_pos, counter,
+            float(np.sum(load_p)), out, out_pos, np.asarray(counter),
         )  # fmt: skip
 
     def _injections(self, obs: Any, next_dispatch: np.ndarray | None) -> tuple | None:
@@ -363,9 +342,7 @@ class Screen:
         lost = np.zeros((len(batch), state.status.size), dtype=bool)
         lost[idx.size + np.arange(pair_k.size), np.asarray(lines, dtype=int)[pair_j]] = True
         rho, losses, result.n_rows = self._flows.simulate(state, batch, lost)
-        risk = np.where(
-            np.isnan(rho).all(axis=1), np.nan, row_risk(rho, state.counter, self.overflow_penalty, self._soft)
-        )
+        risk = np.where(np.isnan(rho).all(axis=1), np.nan, row_risk(rho))
         result.risk[idx], result.losses[idx], result.supported[idx] = risk[: idx.size], losses[: idx.size], True
         result.supported[idx] &= ~np.isnan(risk[: idx.size])
         contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # a line the row loses anyway

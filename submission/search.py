@@ -28,25 +28,11 @@ logger = logging.getLogger(__name__)
 STRESS_FAILURE_RISK = 10.0
 
 
-def protection_counter(obs: Any) -> np.ndarray | None:
-    """Each line's overflow protection counter (steps above the soft threshold; grid2op trips a line once it
-    passes ``NB_TIMESTEP_OVERFLOW_ALLOWED``), or None for an observation that has none."""
-    counter = getattr(obs, "timestep_protection_engaged", None)
-    counter = getattr(obs, "timestep_overflow", None) if counter is None else counter
-    return None if counter is None else np.asarray(counter, dtype=np.float64)
-
-
-def risk(sim_obs: Any, overflow_penalty: float = 0.0) -> float:
-    """Max rho over lines of a simulated observation; NaN or empty loads count as infinitely risky.
-
-    ``overflow_penalty``: each line counts as its rho plus this per step of its protection counter after the step
-    (0 below its limit), so that relieving the line about to trip beats lowering max rho elsewhere."""
+def risk(sim_obs: Any) -> float:
+    """Max rho over lines of a simulated observation; NaN or empty loads count as infinitely risky."""
     rho = np.asarray(sim_obs.rho, dtype=np.float64)
     if rho.size == 0 or not np.all(np.isfinite(rho)):
         return math.inf
-    counter = protection_counter(sim_obs) if overflow_penalty else None
-    if counter is not None and counter.shape == rho.shape:
-        rho = rho + overflow_penalty * counter
     return float(rho.max())
 
 
@@ -102,7 +88,6 @@ class Evaluator:
 
     budget: Budget = field(default_factory=Budget)
     stress: Any = None
-    overflow_penalty: float = 0.0
     n_simulate: int = 0
     n_errors: int = 0
     first_error: str | None = None
@@ -159,7 +144,7 @@ class Evaluator:
         self.last_obs = None if result is None else result[0]
         if result is None or result[1] or rejected(result[2]):
             return None
-        plain = risk(result[0], self.overflow_penalty)
+        plain = risk(result[0])
         if not math.isfinite(plain):
             return None
         if self.stress is None:
@@ -171,7 +156,7 @@ class Evaluator:
         stressed = self.simulate(obs, combined)
         if stressed is None or rejected(stressed[2]):
             return plain
-        value = STRESS_FAILURE_RISK if stressed[1] else risk(stressed[0], self.overflow_penalty)
+        value = STRESS_FAILURE_RISK if stressed[1] else risk(stressed[0])
         return max(plain, value if math.isfinite(value) else STRESS_FAILURE_RISK)
 
 

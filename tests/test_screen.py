@@ -73,17 +73,6 @@ def test_row_risk_is_search_risk_per_row():
     assert row_risk(np.zeros((2, 0))).tolist() == [np.inf, np.inf]
 
 
-def test_row_risk_penalises_overloads_by_the_counter_grid2op_shows_after_the_step():
-    rho, before = np.array([[1.05, 1.1], [0.99, 1.2]]), np.array([2, 0])
-    assert np.allclose(row_risk(rho, before, 0.1), [1.35, 1.3])  # counters after the step: [3, 1] and [0, 1]
-    for line in rho:
-        after = np.where(line > 1.0, before + 1, 0)
-        assert row_risk(line[None], before, 0.1)[0] == pytest.approx(
-            risk(SimpleNamespace(rho=line, timestep_overflow=after), 0.1)
-        )
-    assert np.array_equal(row_risk(rho, before), row_risk(rho))
-
-
 def test_case14_table_matches_simulate_on_two_states(case14):
     e, table, screen = case14
     indices = list(range(len(table)))
@@ -276,28 +265,6 @@ def test_a_stressed_state_matches_simulate(track1):
     assert obs.rho.max() > 2 and obs.timestep_overflow.max() >= 2
     sample = list(range(0, len(table), 2))
     assert_matches(obs, screen.score(obs, [table[i] for i in sample], sample), [table[i] for i in sample])
-
-
-def test_the_overflow_penalty_ranks_as_simulate_does(track1):
-    """The stressed state above, risk with an overflow penalty: the screen's counters after the step are simulate's,
-    and the penalty changes the risk there."""
-    e, table, plain = track1
-    screen = Screen.build(e.action_space, table.actions, e.parameters, overflow_penalty=0.1)
-    obs = e.reset(seed=35, options={"time serie id": 1})
-    while obs.current_step < 136:
-        obs, _, done, _ = e.step(e.action_space())
-    sample = list(range(0, len(table), 10))
-    actions = [table[i] for i in sample]
-    result, unpenalised = screen.score(obs, actions, sample), plain.score(obs, actions, sample)
-    truth = []
-    for action in actions:
-        sim_obs, _, done, info = obs.simulate(action)
-        bad = info["is_illegal"] or info["is_ambiguous"]
-        truth.append(np.nan if bad else math.inf if done else risk(sim_obs, overflow_penalty=0.1))
-    truth = np.array(truth)
-    rows = result.supported & np.isfinite(truth) & np.isfinite(result.risk)
-    assert rows.sum() > 10 and np.all(result.risk[rows] >= unpenalised.risk[rows] + 0.1 - 1e-9)
-    np.testing.assert_allclose(result.risk[rows], truth[rows], atol=1e-5, rtol=0)
 
 
 def test_benchmark_runs_and_reports_figures(tmp_path):

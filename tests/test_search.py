@@ -49,15 +49,6 @@ def test_risk_is_max_rho():
     assert risk(sim_obs([0.2, 0.91, 0.5])) == pytest.approx(0.91)
 
 
-def test_overflow_penalty_adds_each_lines_protection_counter():
-    obs = SimpleNamespace(rho=np.array([0.9, 1.05, 1.2]), timestep_overflow=np.array([0, 3, 1]))
-    assert risk(obs) == pytest.approx(1.2)
-    assert risk(obs, overflow_penalty=0.1) == pytest.approx(1.35)  # the line about to trip outranks the highest
-    obs.timestep_protection_engaged = np.array([0, 0, 3])  # grid2op's protection counter, when it has one
-    assert risk(obs, overflow_penalty=0.1) == pytest.approx(1.5)
-    assert risk(sim_obs([0.9, 1.05]), overflow_penalty=0.1) == pytest.approx(1.05)  # no counter: plain max rho
-
-
 @pytest.mark.parametrize("rho", [[0.2, np.nan], [np.inf, 0.1], []])
 def test_risk_of_nan_or_empty_is_infinite(rho):
     assert risk(sim_obs(rho)) == math.inf
