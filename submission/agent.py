@@ -79,6 +79,7 @@ class SASAgent(ScreenedSearch, BaseAgent):
         self.widen_when_lost = bool(config["widen_when_lost"])
         self.redispatch = bool(config["redispatch"])
         self.screen, self.n_confirm = screen, int(config["confirm"])
+        self.shift_confirm = None if config["shift_confirm"] is None else int(config["shift_confirm"])
         self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
         self.loss_margin = float(config["loss_margin"])
         margin, gain = config["revert_loss_margin"], config["loss_topology_gain"]

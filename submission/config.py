@@ -103,6 +103,9 @@ SCHEMA: dict[str, Key] = {
     "loss_topology_gain": Key(
         None, _number(0.0, 1e6, none=True), "screen on, quiet step: play a top-K topology lowering losses >= this (MW)"
     ),
+    "shift_confirm": Key(
+        None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
+    ),
     "lost_unitary_cap": Key(0, _integer(0, 100_000), "when lost: unitary topologies screened per substation"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
     "max_ms_per_step": Key(1000.0, _number(1.0, 60_000.0), "wall-clock budget of one act() in ms"),

@@ -166,26 +166,30 @@ class ScreenedSearch:
             found = self._confirm(obs, unitary, plan, found.risk if found else None) or found
         if self.redispatch and (found is None or found.risk >= self.rho_threshold) and not self.evaluate.exhausted:
             base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if dn_risk is None else dn_risk, 0)
-            # lost (do-nothing ends the game): rank shifts under a running dispatch approximately rather than
-            # simulate them all; elsewhere they are simulated (approximate ranking lost on validation there)
-            self.screen.approximate_redispatch = dn_risk is None
+            # lost (do-nothing ends the game), or with ``shift_confirm``: rank shifts under a running dispatch
+            # approximately rather than simulate them all
+            lost = dn_risk is None
+            self.screen.approximate_redispatch = lost or self.shift_confirm is not None
             try:
-                found = self._shift_screened(obs, plan, base)
+                found = self._shift_screened(obs, plan, base, lost)
             finally:
                 self.screen.approximate_redispatch = False
         return found
 
-    def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult) -> SearchResult | None:
-        """Every single shift on top of ``base`` screened and the best confirmed; then the best-screened disjoint
-        shifts combined (two, then three), screened and confirmed the same way. The lowest risk wins."""
+    def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult, lost: bool) -> SearchResult | None:
+        """Every single shift on top of ``base`` screened and the best confirmed (``shift_confirm`` of them when a
+        dispatch runs and the grid is not lost: the screen ranks those only approximately); then the best-screened
+        disjoint shifts combined (two, then three), screened and confirmed the same way. The lowest risk wins."""
         shifts = list(redispatch.shifts(obs, self.action_space, base))
         candidates = [Candidate(label, action) for label, action, _ in shifts]
         if not candidates or self.evaluate.exhausted:
             return base if math.isfinite(base.risk) else None
         screened = self._screen(obs, candidates, plan)
-        # shifts the screen cannot model (a dispatch under way) are all simulated, as without the screen
+        # shifts the screen cannot model (a dispatch under way, not ranked approximately) are all simulated
         n = len(candidates)
-        single = confirm(obs, candidates, screened, self.evaluate, base.risk, self.n_confirm, n, self.loss_margin)
+        approximate = self._next_dispatch is not None and not lost and self.shift_confirm is not None
+        n_confirm = self.shift_confirm if approximate else self.n_confirm
+        single = confirm(obs, candidates, screened, self.evaluate, base.risk, n_confirm, n, self.loss_margin)
         best = single or base
         ranked = np.where(np.isfinite(screened.risk), screened.risk, self._confirmed_risks(candidates))
         combos = redispatch.combinations(shifts, ranked)

@@ -2,6 +2,7 @@
 
 import builtins
 import logging
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -189,3 +190,33 @@ def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_
     revert = dict(reverts(obs, e.action_space))[labels[None]]
     losses = screen.score(obs, [e.action_space({}), revert]).losses
     assert labels[0.0] == (labels[None] if losses[1] <= losses[0] else "do-nothing")
+
+
+@pytest.mark.parametrize("shift_confirm", [None, 1])
+def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_many(shift_confirm):
+    """A dispatch runs: without ``shift_confirm`` the screen cannot model a shift and every one is simulated; with
+    it, the screen ranks them approximately and confirms ``shift_confirm`` (plus those it cannot rank at all)."""
+    from submission.redispatch import shifts
+
+    e = env(CASE14)
+    asp = e.action_space
+    gens = np.flatnonzero(asp.gen_redispatchable)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    obs, _, done, _ = e.step(asp({"redispatch": [(int(gens[0]), 2.0), (int(gens[1]), -2.0)]}))
+    assert not done and np.abs(obs.target_dispatch).sum() > 0
+    config = {"screen": True, "redispatch": True, "rho_threshold": 0.0, "k": 0, "confirm": 1}
+    agent = load_agent(asp, MODELS / CASE14, {**config, "shift_confirm": shift_confirm}, parameters=e.parameters)
+    agent.reset(obs)
+    agent.act(obs, 0.0, False)
+    base = agent.step_records[-1]["label"].split("+shift:")[0]
+    single = [label for label in agent.evaluate.step_risks if label.count("+shift:") == 1]
+    every = [label for label, _, _ in shifts(obs, asp, SimpleNamespace(label=base, action=asp({})))]
+    assert agent.step_records[-1]["kind"] == "redispatch" and agent.n_fallbacks == 0
+    if shift_confirm is None:
+        assert sorted(single) == sorted(every)
+    else:
+        agent.screen.approximate_redispatch = True
+        candidates = [a for _, a, _ in shifts(obs, asp, SimpleNamespace(label=base, action=asp({})))]
+        ranked = np.isfinite(agent.screen.score(obs, candidates).risk)
+        agent.screen.approximate_redispatch = False
+        assert ranked.any() and len(single) <= shift_confirm + int((~ranked).sum()) < len(every)
