@@ -24,6 +24,10 @@ models=submission/models
 # measured on validation seeds (README, "How the screened search was chosen"): the policy's top-100 first
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set k=100 \
   --why "evaluate.py --seeds 50000-50009 (validation), the previous table: K=100 73.67, K=20 67.57, K=50 67.56, the whole table screened at once 70.45"
+# measured on validation seeds (README, "Generation shifts under a running dispatch"): shifts under a running
+# dispatch ranked approximately by the screen, the best 5 confirmed
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set shift_confirm=5 \
+  --why "evaluate.py --seeds 50000-50029 (validation), one day, the shipped config otherwise: shifts under a running dispatch all simulated 63.14 (1.45 simulate/step); ranked approximately by the screen, shift_confirm 5 65.73 (1.01), 10 65.73 (1.08): 50021 to the end instead of 1.93 at step 213, every other episode within 0.32. Seeds 0-9, one after the other: 61.49 both, 1.95 -> 1.33 simulate/step, act p99 290.8 -> 179.0 ms"
 # the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
