@@ -208,15 +208,15 @@ def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_m
     agent = load_agent(asp, MODELS / CASE14, {**config, "shift_confirm": shift_confirm}, parameters=e.parameters)
     agent.reset(obs)
     agent.act(obs, 0.0, False)
-    base = agent.step_records[-1]["label"].split("+shift:")[0]
+    label = agent.step_records[-1]["label"].split("+shift:")[0]  # the topology the shifts went on top of
+    base = SimpleNamespace(label=label, action=agent.table[int(label[6:])] if label.startswith("table:") else asp({}))
     single = [label for label in agent.evaluate.step_risks if label.count("+shift:") == 1]
-    every = [label for label, _, _ in shifts(obs, asp, SimpleNamespace(label=base, action=asp({})))]
+    every = list(shifts(obs, asp, base))
     assert agent.step_records[-1]["kind"] == "redispatch" and agent.n_fallbacks == 0
     if shift_confirm is None:
-        assert sorted(single) == sorted(every)
+        assert sorted(single) == sorted(label for label, _, _ in every)
     else:
         agent.screen.approximate_redispatch = True
-        candidates = [a for _, a, _ in shifts(obs, asp, SimpleNamespace(label=base, action=asp({})))]
-        ranked = np.isfinite(agent.screen.score(obs, candidates).risk)
+        ranked = np.isfinite(agent.screen.score(obs, [action for _, action, _ in every]).risk)
         agent.screen.approximate_redispatch = False
         assert ranked.any() and len(single) <= shift_confirm + int((~ranked).sum()) < len(every)
