@@ -170,16 +170,17 @@ class ScreenedSearch:
             # approximately rather than simulate them all
             lost = dn_risk is None
             self.screen.approximate_redispatch = lost or self.shift_confirm is not None
+            ranked_only = self.shift_confirm is not None and not lost and self._next_dispatch is not None
             try:
-                found = self._shift_screened(obs, plan, base, lost)
+                found = self._shift_screened(obs, plan, base, self.shift_confirm if ranked_only else self.n_confirm)
             finally:
                 self.screen.approximate_redispatch = False
         return found
 
-    def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult, lost: bool) -> SearchResult | None:
-        """Every single shift on top of ``base`` screened and the best confirmed (``shift_confirm`` of them when a
-        dispatch runs and the grid is not lost: the screen ranks those only approximately); then the best-screened
-        disjoint shifts combined (two, then three), screened and confirmed the same way. The lowest risk wins."""
+    def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult, n_confirm: int) -> SearchResult | None:
+        """Every single shift on top of ``base`` screened and the best ``n_confirm`` confirmed (``shift_confirm``
+        when a dispatch runs and the grid is not lost: the screen ranks those only approximately); then the
+        best-screened disjoint shifts combined (two, then three), screened and confirmed. The lowest risk wins."""
         shifts = list(redispatch.shifts(obs, self.action_space, base))
         candidates = [Candidate(label, action) for label, action, _ in shifts]
         if not candidates or self.evaluate.exhausted:
@@ -187,8 +188,6 @@ class ScreenedSearch:
         screened = self._screen(obs, candidates, plan)
         # shifts the screen cannot model (a dispatch under way, not ranked approximately) are all simulated
         n = len(candidates)
-        approximate = self._next_dispatch is not None and not lost and self.shift_confirm is not None
-        n_confirm = self.shift_confirm if approximate else self.n_confirm
         single = confirm(obs, candidates, screened, self.evaluate, base.risk, n_confirm, n, self.loss_margin)
         best = single or base
         ranked = np.where(np.isfinite(screened.risk), screened.risk, self._confirmed_risks(candidates))

@@ -10,7 +10,7 @@ from helpers import MODELS, env
 
 from submission import screen as screen_module
 from submission.loader import load_agent
-from submission.rules import reverts, table_candidates
+from submission.rules import reverts, table_candidates, table_label
 from submission.screen import ScreenResult
 
 CASE14 = "l2rpn_case14_sandbox"
@@ -209,7 +209,8 @@ def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_m
     agent.reset(obs)
     agent.act(obs, 0.0, False)
     label = agent.step_records[-1]["label"].split("+shift:")[0]  # the topology the shifts went on top of
-    base = SimpleNamespace(label=label, action=agent.table[int(label[6:])] if label.startswith("table:") else asp({}))
+    rows = {table_label(i): agent.table[i] for i in range(len(agent.table))}
+    base = SimpleNamespace(label=label, action=rows.get(label, asp({})))
     single = [label for label in agent.evaluate.step_risks if label.count("+shift:") == 1]
     every = list(shifts(obs, asp, base))
     assert agent.step_records[-1]["kind"] == "redispatch" and agent.n_fallbacks == 0
