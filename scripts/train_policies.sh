@@ -28,10 +28,6 @@ models=submission/models
 # dispatch ranked approximately by the screen, the best 5 confirmed
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set shift_confirm=5 \
   --why "evaluate.py --seeds 50000-50029 (validation), one day, the shipped config otherwise: shifts under a running dispatch all simulated 63.14 (1.45 simulate/step); ranked approximately by the screen, shift_confirm 5 65.73 (1.01), 10 65.73 (1.08): 50021 to the end instead of 1.93 at step 213, every other episode within 0.32. Seeds 0-9, one after the other: 61.49 both, 1.95 -> 1.33 simulate/step, act p99 290.8 -> 179.0 ms"
-# measured on validation seeds (README, "Generation shifts under a running dispatch, and the line about to trip"):
-# a line one step from tripping keeps a 10 % margin in the risk
-"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set trip_margin=0.1 \
-  --why "evaluate.py --seeds 50000-50029 (validation), one day, with shifts past the ramps ranked by the screen (shift_confirm 5 whenever the grid is not lost): previous release 65.74 (0.98 simulate/step, act p99 241.8 ms), ranking alone 63.25 (50015 lost at step 242: a line at its last allowed step left just under 1 by the forecast, over it in fact), trip_margin 0.05 63.24, trip_margin 0.1 65.70 (0.49, 128.5 ms). Checked on 50030-50059, not used to choose: 61.55 -> 61.31 (50059 73.13 at step 805 instead of 79.95), 0.47 -> 0.26 simulate/step, act p99 182.5 -> 114.5 ms"
 # the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
