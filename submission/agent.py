@@ -59,8 +59,6 @@ class SASAgent(ScreenedSearch, BaseAgent):
             None means no limit.
         screen: a :class:`submission.screen.Screen` over ``table`` when config ``"screen"`` is on and
             lightsim2grid is usable; None: every candidate is simulated (the paper's search).
-        overflow_allowed: the environment's ``NB_TIMESTEP_OVERFLOW_ALLOWED`` (None: lines never trip on a soft
-            overflow), which config ``"trip_margin"`` needs.
     """
 
     def __init__(
@@ -71,7 +69,6 @@ class SASAgent(ScreenedSearch, BaseAgent):
         config: dict,
         simulate_limits: tuple[int | None, int | None] = (None, None),
         screen: Any = None,
-        overflow_allowed: int | None = None,
     ) -> None:
         super().__init__(action_space)
         self.table, self.policy = table, policy
@@ -84,8 +81,6 @@ class SASAgent(ScreenedSearch, BaseAgent):
         self.screen, self.n_confirm = screen, int(config["confirm"])
         self.shift_confirm = None if config["shift_confirm"] is None else int(config["shift_confirm"])
         self.widen_rho = None if config["widen_rho"] is None else float(config["widen_rho"])
-        self.trip_margin = None if config["trip_margin"] is None else float(config["trip_margin"])
-        self.overflow_allowed = overflow_allowed
         self.loss_margin = float(config["loss_margin"])
         margin, gain = config["revert_loss_margin"], config["loss_topology_gain"]
         self.revert_loss_margin = None if margin is None else float(margin)
@@ -141,7 +136,6 @@ class SASAgent(ScreenedSearch, BaseAgent):
             return self._decide_screened(obs)
         asp = self.action_space
         self.evaluate.stress = rules.maintenance_stress(obs, asp, self.maintenance_horizon)
-        self.evaluate.line_weight = rules.last_chance_weights(obs, self.overflow_allowed, self.trip_margin)
         dn_risk = self.evaluate(obs, self.do_nothing, "do-nothing")
         reconnect = rules.reconnections(obs, asp, self.maintenance_horizon)
         if not rules.needs_action(obs, dn_risk, self.rho_threshold):

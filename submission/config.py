@@ -104,12 +104,7 @@ SCHEMA: dict[str, Key] = {
         None, _number(0.0, 1e6, none=True), "screen on, quiet step: play a top-K topology lowering losses >= this (MW)"
     ),
     "shift_confirm": Key(
-        None,
-        _integer(1, 100_000, none=True),
-        "grid not lost: shifts ranked (approximately if need be), this many confirmed",
-    ),
-    "trip_margin": Key(
-        None, _number(0.0, 1.0, none=True), "a line one step from tripping counts as rho x (1 + this) in the risk"
+        None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
     ),
     "lost_unitary_cap": Key(0, _integer(0, 100_000), "when lost: unitary topologies screened per substation"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),

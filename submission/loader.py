@@ -83,8 +83,7 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     """Build the agent from one model folder; ``overrides`` replace config keys (e.g. ``{"k": 10}``).
 
     ``parameters`` are the environment's grid2op Parameters: their ``MAX_SIMULATE_PER_STEP`` and
-    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget, their protections are what the screen models
-    and what config ``"trip_margin"`` reads (``NB_TIMESTEP_OVERFLOW_ALLOWED``).
+    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget.
     """
     model_dir = Path(model_dir)
     path = model_dir / "config.json"
@@ -96,10 +95,7 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
     screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
-    allowed = None
-    if parameters is not None and not getattr(parameters, "NO_OVERFLOW_DISCONNECTION", False):
-        allowed = getattr(parameters, "NB_TIMESTEP_OVERFLOW_ALLOWED", None)
-    return SASAgent(action_space, table, policy, config, limits, screen, None if allowed is None else int(allowed))
+    return SASAgent(action_space, table, policy, config, limits, screen)
 
 
 def make_agent(env: Any, this_directory_path: str | Path) -> SASAgent:

@@ -49,17 +49,6 @@ def maintenance_stress(obs: Any, action_space: Any, horizon: int) -> Any | None:
     return action_space({"set_line_status": [(int(line), -1) for line in lines]})
 
 
-def last_chance_weights(obs: Any, allowed: int | None, margin: float | None) -> np.ndarray | None:
-    """Per line, the weight of its rho in the risk: ``1 + margin`` for a connected line whose protection counter
-    has reached ``allowed`` (above its limit once more and it trips: the forecast's error decides, so the search
-    keeps a margin below 1 on it), 1 for the others; None when no line is there or ``margin``/``allowed`` is None."""
-    if margin is None or allowed is None:
-        return None
-    counter = np.asarray(getattr(obs, "timestep_protection_engaged", obs.timestep_overflow))
-    last = (counter >= allowed) & np.asarray(obs.line_status, dtype=bool)
-    return np.where(last, 1.0 + float(margin), 1.0) if last.any() else None
-
-
 def reconnections(obs: Any, action_space: Any, maintenance_horizon: int) -> list[tuple[str, Any]]:
     """Reconnection actions for disconnected lines out of cooldown and not (about to be) in maintenance."""
     ready = (~np.asarray(obs.line_status)) & (np.asarray(obs.time_before_cooldown_line) == 0)

@@ -62,10 +62,9 @@ class ScreenResult:
 class Screen:
     """Batched power flows of many candidate actions from one observation (lightsim2grid ScenarioSweep)."""
 
-    #: model a redispatch shift grid2op would not play as asked (a dispatch already runs, or the shift goes past
-    #: what the ramps allow on top of the forecast) as if it did (its optimiser spreads the rest over other
-    #: generators: rho off by 1e-3 to 5e-3). Good enough to rank shifts that simulate then confirms; off, such rows
-    #: are unsupported.
+    #: model a redispatch shift while a dispatch already runs, as if grid2op played it as asked (its optimiser
+    #: spreads it over other generators: rho off by 1e-3 to 5e-3). Good enough to rank shifts that simulate then
+    #: confirms; off, such rows are unsupported.
     approximate_redispatch = False
 
     def __init__(self, action_space: Any, table_actions: list, ls: SimpleNamespace, parameters: Any) -> None:
@@ -157,7 +156,6 @@ class Screen:
         table_index: list[int | None] | None = None,
         contingencies: Sequence[int] = (),
         next_dispatch: np.ndarray | None = None,
-        line_weight: np.ndarray | None = None,
     ) -> ScreenResult:
         """Screen ``actions`` from ``obs`` on the next step's forecast injections; never raises for a bad row.
 
@@ -168,7 +166,6 @@ class Screen:
             contingencies: lines; ``contingency_risk[:, j]`` is the risk after also losing ``contingencies[j]``.
             next_dispatch: do-nothing's simulated ``actual_dispatch`` when the caller has it: under a target
                 dispatch it gives the next step's generator setpoints (else the screen simulates do-nothing once).
-            line_weight: per line, the weight of its rho in the risk (``search.risk``'s), or None.
         """
         n, lines = len(actions), [int(c) for c in contingencies]
         if any(not 0 <= c < len(obs.line_status) for c in lines):
@@ -182,7 +179,7 @@ class Screen:
             self.observe(obs)
             index = [None] * n if table_index is None else table_index
             rows = [self.convert(a) if t is None else self._table[int(t)] for a, t in zip(actions, index, strict=True)]
-            return self._run(state, [self._prepare(state, r) for r in rows], lines, line_weight)
+            return self._run(state, [self._prepare(state, r) for r in rows], lines)
         except Exception as exc:  # the screen only ranks: a failure sends every row to obs.simulate
             logger.warning("screen: cannot screen this observation (%r); every row goes to simulate", exc)
             return ScreenResult.unsupported(n, len(lines))
@@ -221,7 +218,8 @@ class Screen:
         """``_new_state``, once per observation: the screens of one step (do-nothing, the action set, the rest of
         the table, shifts) share it (grid2op's ``Simulator.set_state`` copies the observation, ~5 ms on track 2).
         The observation is held, so that its ``id`` cannot come back as another's."""
-        inputs = (int(obs.current_step), None if next_dispatch is None else np.asarray(next_dispatch).tobytes())
+        inputs = (int(obs.current_step), None if next_dispatch is None else np.asarray(next_dispatch).tobytes(),
+                  self.approximate_redispatch)  # fmt: skip
         held, held_inputs, state = self._last_state
         if held is obs and held_inputs == inputs:
             return state
@@ -279,7 +277,8 @@ class Screen:
         p = np.asarray(obs.gen_p, dtype=np.float64)
         room = (np.maximum(p - space.gen_max_ramp_down, space.gen_pmin) - 1e-6,
                 np.minimum(p + space.gen_max_ramp_up, space.gen_pmax) + 1e-6)  # fmt: skip
-        return np.asarray(gen_p, dtype=np.float64) + dispatch, None if dispatching else room, load_p, load_q
+        exact = not dispatching or self.approximate_redispatch
+        return np.asarray(gen_p, dtype=np.float64) + dispatch, room if exact else None, load_p, load_q
 
     def _classify(self, state: State, rows: list[Row | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per row: modelled, game over without a power flow; and each row's line status after it.
@@ -322,19 +321,14 @@ class Screen:
     def _redispatch_fits(self, state: State, redispatch: np.ndarray) -> bool:
         """A balanced shift of redispatchable generators within their ramps and limits, with no dispatch running:
         grid2op plays it as asked. Otherwise its optimiser spreads it over other generators (measured: 1e-3 in
-        rho), which the screen does not reproduce: unsupported, unless ``approximate_redispatch`` (then any
-        balanced shift of redispatchable generators is played as asked)."""
+        rho), which the screen does not reproduce: unsupported."""
         moved = np.abs(redispatch) > 1e-7
-        if abs(float(redispatch.sum())) > 1e-3 or not np.all(self._space.gen_redispatchable[moved]):
-            return False
-        if self.approximate_redispatch:
-            return True
-        if state.gen_room is None:
+        if state.gen_room is None or abs(float(redispatch.sum())) > 1e-3:
             return False
         low, high, new_p = state.gen_room[0][moved], state.gen_room[1][moved], (state.gen_set + redispatch)[moved]
-        return bool(np.all((new_p >= low) & (new_p <= high)))
+        return bool(np.all(self._space.gen_redispatchable[moved]) and np.all((new_p >= low) & (new_p <= high)))
 
-    def _run(self, state: State, rows: list[Row | None], lines: list[int], weight: np.ndarray | None) -> ScreenResult:
+    def _run(self, state: State, rows: list[Row | None], lines: list[int]) -> ScreenResult:
         """The modelled rows, and each (row, contingency) pair whose line the row keeps, in one batch."""
         plan, game_over, status = self._classify(state, rows)
         result = ScreenResult.unsupported(len(rows), len(lines))
@@ -348,7 +342,7 @@ class Screen:
         lost = np.zeros((len(batch), state.status.size), dtype=bool)
         lost[idx.size + np.arange(pair_k.size), np.asarray(lines, dtype=int)[pair_j]] = True
         rho, losses, result.n_rows = self._flows.simulate(state, batch, lost)
-        risk = np.where(np.isnan(rho).all(axis=1), np.nan, row_risk(rho if weight is None else rho * weight))
+        risk = np.where(np.isnan(rho).all(axis=1), np.nan, row_risk(rho))
         result.risk[idx], result.losses[idx], result.supported[idx] = risk[: idx.size], losses[: idx.size], True
         result.supported[idx] &= ~np.isnan(risk[: idx.size])
         contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # a line the row loses anyway

@@ -31,8 +31,7 @@ class ScreenedSearch:
         return [int(x) for x in np.flatnonzero(due)]
 
     def _screen(self, obs: Any, candidates: list[Candidate], plan: list[int]) -> Screened:
-        weight = self.evaluate.line_weight
-        screened, rows = screen_candidates(obs, self.screen, candidates, plan, self._next_dispatch, weight)
+        screened, rows = screen_candidates(obs, self.screen, candidates, plan, self._next_dispatch)
         self.n_screened += rows
         self.step_screened += rows
         return screened
@@ -41,7 +40,6 @@ class ScreenedSearch:
         """Do-nothing is screened first; only a step the screen does not call safe pays for simulating it."""
         asp, plan = self.action_space, self._due(obs)
         self._next_dispatch = None
-        self.evaluate.line_weight = rules.last_chance_weights(obs, self.overflow_allowed, self.trip_margin)
         if np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7):
             # under redispatch the next step's setpoints are grid2op's to compute: one simulation tells them
             dn_sim = self.evaluate(obs, self.do_nothing, "do-nothing")
@@ -168,11 +166,11 @@ class ScreenedSearch:
             found = self._confirm(obs, unitary, plan, found.risk if found else None) or found
         if self.redispatch and (found is None or found.risk >= self.rho_threshold) and not self.evaluate.exhausted:
             base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if dn_risk is None else dn_risk, 0)
-            # lost (do-nothing ends the game), or with ``shift_confirm``: the shifts grid2op would not play as asked
-            # (a dispatch runs, or a ramp is in the way) ranked approximately rather than all simulated
+            # lost (do-nothing ends the game), or with ``shift_confirm``: rank shifts under a running dispatch
+            # approximately rather than simulate them all
             lost = dn_risk is None
             self.screen.approximate_redispatch = lost or self.shift_confirm is not None
-            ranked_only = self.shift_confirm is not None and not lost
+            ranked_only = self.shift_confirm is not None and not lost and self._next_dispatch is not None
             try:
                 found = self._shift_screened(obs, plan, base, self.shift_confirm if ranked_only else self.n_confirm)
             finally:
@@ -181,7 +179,7 @@ class ScreenedSearch:
 
     def _shift_screened(self, obs: Any, plan: list[int], base: SearchResult, n_confirm: int) -> SearchResult | None:
         """Every single shift on top of ``base`` screened and the best ``n_confirm`` confirmed (``shift_confirm``
-        when the grid is not lost: the screen ranks some only approximately); then the
+        when a dispatch runs and the grid is not lost: the screen ranks those only approximately); then the
         best-screened disjoint shifts combined (two, then three), screened and confirmed. The lowest risk wins."""
         shifts = list(redispatch.shifts(obs, self.action_space, base))
         candidates = [Candidate(label, action) for label, action, _ in shifts]

@@ -28,13 +28,12 @@ logger = logging.getLogger(__name__)
 STRESS_FAILURE_RISK = 10.0
 
 
-def risk(sim_obs: Any, weight: np.ndarray | None = None) -> float:
-    """Max rho over lines of a simulated observation (each line's rho times ``weight``, when given: see
-    ``rules.last_chance_weights``); NaN or empty loads count as infinitely risky."""
+def risk(sim_obs: Any) -> float:
+    """Max rho over lines of a simulated observation; NaN or empty loads count as infinitely risky."""
     rho = np.asarray(sim_obs.rho, dtype=np.float64)
     if rho.size == 0 or not np.all(np.isfinite(rho)):
         return math.inf
-    return float((rho if weight is None else rho * weight).max())
+    return float(rho.max())
 
 
 def rejected(info: dict) -> bool:
@@ -85,12 +84,10 @@ class Evaluator:
     lines are in service loses. When the combination is not a legal single action (e.g. the candidate itself
     changes a line status), only the plain simulation counts. A simulation that raises drops the candidate and is
     counted in ``n_errors`` (the first traceback is kept in ``first_error``): it is never normal.
-    ``line_weight``: this step's per-line weights of the risk (``rules.last_chance_weights``), or None.
     """
 
     budget: Budget = field(default_factory=Budget)
     stress: Any = None
-    line_weight: np.ndarray | None = None
     n_simulate: int = 0
     n_errors: int = 0
     first_error: str | None = None
@@ -105,7 +102,6 @@ class Evaluator:
     def start_step(self, stress: Any = None) -> None:
         """Forget the previous step's best candidate, restart the step's budget, set this step's stress test."""
         self.stress, self.best_risk, self.best_action, self.exhausted = stress, math.inf, None, False
-        self.line_weight = None
         self.last_obs, self.step_risks, self.overtime_left = None, {}, True
         self.budget.start_step()
 
@@ -148,7 +144,7 @@ class Evaluator:
         self.last_obs = None if result is None else result[0]
         if result is None or result[1] or rejected(result[2]):
             return None
-        plain = risk(result[0], self.line_weight)
+        plain = risk(result[0])
         if not math.isfinite(plain):
             return None
         if self.stress is None:
@@ -160,7 +156,7 @@ class Evaluator:
         stressed = self.simulate(obs, combined)
         if stressed is None or rejected(stressed[2]):
             return plain
-        value = STRESS_FAILURE_RISK if stressed[1] else risk(stressed[0], self.line_weight)
+        value = STRESS_FAILURE_RISK if stressed[1] else risk(stressed[0])
         return max(plain, value if math.isfinite(value) else STRESS_FAILURE_RISK)
 
 
@@ -253,20 +249,15 @@ class Screened:
 
 
 def screen_candidates(
-    obs: Any,
-    screen: Any,
-    candidates: list[Candidate],
-    due: list[int],
-    next_dispatch: np.ndarray | None = None,
-    line_weight: np.ndarray | None = None,
+    obs: Any, screen: Any, candidates: list[Candidate], due: list[int], next_dispatch: np.ndarray | None = None
 ) -> tuple[Screened, int]:
     """One batched power flow of every candidate, also under the loss of each line in ``due`` (maintenance
     within the horizon, the screen's answer to the simulate-path stress test); (what it says, rows power-flowed).
 
     ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a target dispatch is set (the screen needs
-    the next step's setpoints); ``line_weight``: the risk's per-line weights (``Evaluator.line_weight``)."""
+    the next step's setpoints)."""
     actions, index = [c.action for c in candidates], [c.table_index for c in candidates]
-    result = screen.score(obs, actions, index, due, next_dispatch=next_dispatch, line_weight=line_weight)
+    result = screen.score(obs, actions, index, due, next_dispatch=next_dispatch)
     maint = maintenance_risk(result.contingency_risk)
     risk = np.where(result.supported, np.maximum(result.risk, maint), np.nan)
     return Screened(risk, np.asarray(result.losses, np.float64), maint), int(result.n_rows)

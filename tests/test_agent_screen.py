@@ -14,7 +14,6 @@ from submission.rules import reverts, table_candidates, table_label
 from submission.screen import ScreenResult
 
 CASE14 = "l2rpn_case14_sandbox"
-TRACK1 = "l2rpn_neurips_2020_track1"
 
 
 def play(agent, e, seed, steps, scenario=0):
@@ -193,21 +192,18 @@ def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_
     assert labels[0.0] == (labels[None] if losses[1] <= losses[0] else "do-nothing")
 
 
-@pytest.mark.parametrize("dispatch", [True, False])
 @pytest.mark.parametrize("shift_confirm", [None, 1])
-def test_shift_confirm_ranks_the_shifts_the_screen_cannot_model_and_confirms_that_many(shift_confirm, dispatch):
-    """A shift grid2op would not play as asked (a dispatch runs, or a ramp is in the way on top of the forecast):
-    without ``shift_confirm`` the screen cannot model it and every such shift is simulated; with it, the screen
-    ranks them approximately and confirms ``shift_confirm`` (plus those it cannot rank at all)."""
+def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_many(shift_confirm):
+    """A dispatch runs: without ``shift_confirm`` the screen cannot model a shift and every one is simulated; with
+    it, the screen ranks them approximately and confirms ``shift_confirm`` (plus those it cannot rank at all)."""
     from submission.redispatch import shifts
 
     e = env(CASE14)
     asp = e.action_space
     gens = np.flatnonzero(asp.gen_redispatchable)
     obs = e.reset(seed=0, options={"time serie id": 0})
-    first = asp({"redispatch": [(int(gens[0]), 2.0), (int(gens[1]), -2.0)]}) if dispatch else asp({})
-    obs, _, done, _ = e.step(first)
-    assert not done and (np.abs(obs.target_dispatch).sum() > 0) == dispatch
+    obs, _, done, _ = e.step(asp({"redispatch": [(int(gens[0]), 2.0), (int(gens[1]), -2.0)]}))
+    assert not done and np.abs(obs.target_dispatch).sum() > 0
     config = {"screen": True, "redispatch": True, "rho_threshold": 0.0, "k": 0, "confirm": 1}
     agent = load_agent(asp, MODELS / CASE14, {**config, "shift_confirm": shift_confirm}, parameters=e.parameters)
     agent.reset(obs)
@@ -217,42 +213,11 @@ def test_shift_confirm_ranks_the_shifts_the_screen_cannot_model_and_confirms_tha
     base = SimpleNamespace(label=label, action=rows.get(label, asp({})))
     single = [label for label in agent.evaluate.step_risks if label.count("+shift:") == 1]
     every = list(shifts(obs, asp, base))
-    actions = [action for _, action, _ in every]
     assert agent.step_records[-1]["kind"] == "redispatch" and agent.n_fallbacks == 0
-    exact = np.isfinite(agent.screen.score(obs, actions).risk)
-    assert not exact.all() and exact.any() != dispatch  # under a dispatch the screen models no shift exactly
     if shift_confirm is None:
-        unmodelled = {label for (label, _, _), ok in zip(every, exact, strict=True) if not ok}
-        assert unmodelled <= set(single) and len(single) <= len(unmodelled) + 1
+        assert sorted(single) == sorted(label for label, _, _ in every)
     else:
         agent.screen.approximate_redispatch = True
-        ranked = np.isfinite(agent.screen.score(obs, actions).risk)
+        ranked = np.isfinite(agent.screen.score(obs, [action for _, action, _ in every]).risk)
         agent.screen.approximate_redispatch = False
-        assert ranked.all() and len(single) <= shift_confirm < len(every) - int(exact.sum())
-
-
-@pytest.mark.parametrize("screen", [True, False])
-def test_trip_margin_weighs_the_lines_one_step_from_tripping_in_both_searches(screen):
-    """Track-1 seed 35, step 134 of do-nothing: two lines have been over their limit for the steps grid2op
-    allows. With ``trip_margin`` the step's risk weighs them (screened and simulate-only search alike); without
-    it, or without the environment's parameters, it does not."""
-    e = env(TRACK1)
-    obs = e.reset(seed=35, options={"time serie id": 1})
-    while obs.current_step < 134:
-        obs, _, done, _ = e.step(e.action_space())
-        assert not done
-    allowed = e.parameters.NB_TIMESTEP_OVERFLOW_ALLOWED
-    last = np.flatnonzero(obs.timestep_protection_engaged >= allowed)
-    assert last.size == 2
-    weights = {}
-    for margin, parameters in ((0.1, e.parameters), (None, e.parameters), (0.1, None)):
-        config = {"screen": screen, "trip_margin": margin}
-        agent = load_agent(e.action_space, MODELS / TRACK1, config, parameters=parameters)
-        assert agent.overflow_allowed == (None if parameters is None else allowed)
-        agent.reset(obs)
-        agent.act(obs, 0.0, False)
-        assert agent.n_fallbacks == 0
-        weights[(margin, parameters is None)] = agent.evaluate.line_weight
-    weight = weights[(0.1, False)]
-    assert np.flatnonzero(weight > 1).tolist() == last.tolist() and np.allclose(weight[last], 1.1)
-    assert weights[(None, False)] is None and weights[(0.1, True)] is None
+        assert ranked.any() and len(single) <= shift_confirm + int((~ranked).sum()) < len(every)

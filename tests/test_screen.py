@@ -219,31 +219,6 @@ def test_redispatch_within_ramps_is_exact_beyond_unsupported(track1):
     assert_matches(obs, SimpleNamespace(risk=result.risk[:-1], supported=result.supported[:-1]), shifts)
 
 
-def test_approximate_redispatch_ranks_shifts_past_the_ramps(track1):
-    """The agent's shifts (a whole ramp, ``redispatch.shifts``) that go past what the ramps allow on top of the
-    forecast are unsupported (grid2op's optimiser would spread the rest); ``approximate_redispatch`` plays them
-    as asked, close to simulate's max rho. An unbalanced shift stays unsupported."""
-    e, _, screen = track1
-    space, obs = e.action_space, stepped(e, 0, [])
-    gens = np.flatnonzero(space.gen_redispatchable)
-    up = np.minimum(space.gen_max_ramp_up, space.gen_pmax - obs.gen_p)
-    down = np.minimum(space.gen_max_ramp_down, obs.gen_p - space.gen_pmin)
-    pairs = [(a, b) for a in gens for b in gens if a != b and min(up[a], down[b]) > 1.0][:12]
-    whole = [space({"redispatch": [(int(a), float(min(up[a], down[b]))), (int(b), -float(min(up[a], down[b])))]})
-             for a, b in pairs]  # fmt: skip
-    unbalanced = space({"redispatch": [(int(pairs[0][0]), 1.0)]})
-    exact = screen.score(obs, whole).supported
-    assert not exact.all()
-    past = [a for a, ok in zip(whole, exact, strict=True) if not ok]
-    screen.approximate_redispatch = True
-    try:
-        result = screen.score(obs, [*past, unbalanced])
-    finally:
-        screen.approximate_redispatch = False
-    assert result.supported[:-1].all() and not result.supported[-1]
-    assert_matches(obs, SimpleNamespace(risk=result.risk[:-1], supported=result.supported[:-1]), past, tol=5e-3)
-
-
 def test_bad_rows_are_marked_and_do_not_break_the_batch(case14):
     e, table, screen = case14
     obs = stepped(e, 0, [])
@@ -290,34 +265,6 @@ def test_a_stressed_state_matches_simulate(track1):
     assert obs.rho.max() > 2 and obs.timestep_overflow.max() >= 2
     sample = list(range(0, len(table), 2))
     assert_matches(obs, screen.score(obs, [table[i] for i in sample], sample), [table[i] for i in sample])
-
-
-def test_line_weights_weigh_the_screens_rows_as_simulates_risk(track1):
-    """Two lines one step from tripping (track-1 seed 35, step 134 of do-nothing, counters at 3) get
-    ``trip_margin``'s weight; with per-line weights (here on every other line: those two trip in every row), the
-    screen's risk per row is ``search.risk`` of simulate's observation with them."""
-    from submission.rules import last_chance_weights
-
-    e, table, screen = track1
-    obs = e.reset(seed=35, options={"time serie id": 1})
-    while obs.current_step < 134:
-        obs, _, done, _ = e.step(e.action_space())
-        assert not done
-    weight = last_chance_weights(obs, e.parameters.NB_TIMESTEP_OVERFLOW_ALLOWED, 0.1)
-    assert weight is not None and (weight > 1).sum() == 2
-    weight = np.where(np.arange(weight.size) % 2 == 0, 1.1, 1.0)
-    sample = list(range(0, len(table), 10))
-    actions = [table[i] for i in sample]
-    result, plain = screen.score(obs, actions, sample, line_weight=weight), screen.score(obs, actions, sample)
-    truth = []
-    for action in actions:
-        sim_obs, _, done, info = obs.simulate(action)
-        bad = info["is_illegal"] or info["is_ambiguous"]
-        truth.append(np.nan if bad else math.inf if done else risk(sim_obs, weight))
-    truth = np.array(truth)
-    rows = result.supported & np.isfinite(truth) & np.isfinite(result.risk)
-    assert rows.sum() > 10 and np.any(result.risk[rows] > plain.risk[rows] + 1e-6)
-    np.testing.assert_allclose(result.risk[rows], truth[rows], atol=1e-5, rtol=0)
 
 
 def test_benchmark_runs_and_reports_figures(tmp_path):

@@ -49,33 +49,6 @@ def test_risk_is_max_rho():
     assert risk(sim_obs([0.2, 0.91, 0.5])) == pytest.approx(0.91)
 
 
-def test_a_line_one_step_from_tripping_weighs_more_in_the_risk():
-    from submission.rules import last_chance_weights
-
-    obs = SimpleNamespace(
-        rho=np.array([0.9, 0.99, 1.2]), line_status=np.array([True, True, False]), timestep_overflow=np.array([3, 3, 3])
-    )
-    obs.timestep_protection_engaged = np.array([0, 3, 4])  # grid2op's protection counter, read before the other
-    weight = last_chance_weights(obs, 3, 0.1)
-    assert weight.tolist() == [1.0, 1.1, 1.0]  # a disconnected line cannot trip
-    assert risk(sim_obs([0.9, 0.99, 0.0]), weight) == pytest.approx(1.089)  # kept at 0.99 it outranks a 1.05
-    assert risk(sim_obs([0.9, 0.95, 1.05]), weight) == pytest.approx(1.05)
-    assert last_chance_weights(obs, 3, None) is None and last_chance_weights(obs, None, 0.1) is None
-    obs.timestep_protection_engaged = np.array([2, 2, 0])
-    assert last_chance_weights(obs, 3, 0.1) is None  # no line at the limit: the plain risk
-
-
-def test_the_evaluator_weighs_its_simulations_by_the_steps_line_weights():
-    obs = SimpleNamespace(simulate=lambda action: (sim_obs([0.5, 0.99]), 0.0, False, {}))
-    evaluate = Evaluator()
-    evaluate.start_step()
-    assert evaluate.line_weight is None and evaluate(obs, "a") == pytest.approx(0.99)
-    evaluate.line_weight = np.array([1.0, 1.1])
-    assert evaluate(obs, "a") == pytest.approx(1.089)
-    evaluate.start_step()
-    assert evaluate.line_weight is None  # a step's weights do not outlive it
-
-
 @pytest.mark.parametrize("rho", [[0.2, np.nan], [np.inf, 0.1], []])
 def test_risk_of_nan_or_empty_is_infinite(rho):
     assert risk(sim_obs(rho)) == math.inf
