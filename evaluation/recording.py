@@ -1,8 +1,9 @@
 """The agent under test, wrapped: act() wall times, the agent's own counters and its record of every step.
 
 A SAS agent (``submission/agent.py``) keeps, per episode, ``step_records`` (one dict per act() call: ``step``,
-``label``, ``kind``, ``n_simulate``, ``n_screened``, ``risk_before``, ``risk_after``, ``act_ms``) and the counters
-``n_simulate``, ``n_screened``, ``n_fallbacks``, ``n_exceptions`` and ``first_traceback``. Any other submission
+``label``, ``kind``, ``n_simulate``, ``n_screened``, ``risk_before``, ``risk_after``, ``act_ms``,
+``budget_spent``) and the counters ``n_simulate``, ``n_screened``, ``n_fallbacks``, ``n_exceptions`` and
+``first_traceback``. Any other submission
 may have none of them: each is read with a default, and the per-step row then holds only the step and its time.
 """
 
@@ -72,9 +73,11 @@ def jsonable(value: Any) -> Any:
 
 def episode_stats(episode: dict, highres_calls: int) -> dict:
     """Per-episode figures: simulate calls (the agent's own count, else grid2op's), screen rows, fallbacks,
-    exceptions (None when the agent does not count them) and act() wall-time percentiles."""
+    exceptions, steps whose act budget ran out (the search stopped early: on a slower machine a score can change;
+    None when the agent does not say) and act() wall-time percentiles."""
     ms = np.asarray(episode["act_seconds"]) * 1000.0
     steps, counters = max(len(ms), 1), episode["counters"]
+    spent = [row["budget_spent"] for row in episode["steps"] if "budget_spent" in row]
     n_simulate = highres_calls if counters["n_simulate"] is None else counters["n_simulate"]
     n_screened = counters["n_screened"]
     return {
@@ -83,6 +86,7 @@ def episode_stats(episode: dict, highres_calls: int) -> dict:
         "screened_per_step": None if n_screened is None else n_screened / steps,
         "n_fallbacks": counters["n_fallbacks"],
         "n_exceptions": counters["n_exceptions"],
+        "budget_spent_steps": sum(bool(s) for s in spent) if spent else None,
         "first_traceback": episode["first_traceback"],
         "act_p50_ms": float(np.percentile(ms, 50)) if len(ms) else 0.0,
         "act_p99_ms": float(np.percentile(ms, 99)) if len(ms) else 0.0,

@@ -68,6 +68,7 @@ def test_json_has_every_promised_field(shipped_run: dict) -> None:
         assert 0.0 <= e["act_p50_ms"] <= e["act_p99_ms"] <= e["act_max_ms"]
         # the SAS agent counts its own fallbacks, exceptions and screened rows
         assert isinstance(e["n_fallbacks"], int) and isinstance(e["n_exceptions"], int)
+        assert isinstance(e["budget_spent_steps"], int) and 0 <= e["budget_spent_steps"] <= e["steps"]
         assert e["screened_per_step"] >= 0.0 and e["logs"] is None and "game_over" not in e
     summary = report["summary"]
     assert summary["mean_steps"] == pytest.approx(sum(e["steps"] for e in report["episodes"]) / 2)
@@ -75,6 +76,7 @@ def test_json_has_every_promised_field(shipped_run: dict) -> None:
     for key in ("mean_score", "mean_steps", "mean_do_nothing_steps", "mean_screened_per_step"):
         assert isinstance(summary[key], float)
     assert summary["total_fallbacks"] == sum(e["n_fallbacks"] for e in report["episodes"])
+    assert summary["total_budget_spent_steps"] == sum(e["budget_spent_steps"] for e in report["episodes"])
 
 
 def test_plot_is_written(shipped_run: dict) -> None:

@@ -15,7 +15,7 @@ import pytest
 from grid2op.Episode import EpisodeData
 
 import evaluate
-from evaluation.recording import jsonable, write_steps
+from evaluation.recording import COUNTERS, episode_stats, jsonable, write_steps
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = "l2rpn_case14_sandbox"
@@ -135,6 +135,17 @@ def test_agent_without_a_record_still_gets_its_steps(lost_run: dict) -> None:
     assert record["counters"] == dict.fromkeys(("n_simulate", "n_screened", "n_fallbacks", "n_exceptions"))
     assert [set(r) for r in record["step_records"]] == [{"step", "wall_ms"}] * 21
     assert lost_run["episodes"][1]["n_fallbacks"] is None and lost_run["summary"]["total_fallbacks"] is None
+    assert lost_run["episodes"][1]["budget_spent_steps"] is None  # nor says whether its budget ran out
+
+
+def test_steps_whose_act_budget_ran_out_are_counted():
+    """What the agent's step records say: the steps whose search the act budget stopped early (a score that may
+    change on a slower machine); None for an agent that does not say."""
+    episode = {"act_seconds": [0.001, 1.2, 0.002], "counters": dict.fromkeys(COUNTERS, 0), "first_traceback": None}
+    episode["steps"] = [{"step": 0, "budget_spent": False}, {"step": 1, "budget_spent": True}, {"step": 2}]
+    assert episode_stats(episode, 0)["budget_spent_steps"] == 1
+    episode["steps"] = [{"step": t, "wall_ms": 1.0} for t in range(3)]
+    assert episode_stats(episode, 0)["budget_spent_steps"] is None
 
 
 def test_step_file_is_strict_json(tmp_path: Path) -> None:
