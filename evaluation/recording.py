@@ -3,8 +3,8 @@
 A SAS agent (``submission/agent.py``) keeps, per episode, ``step_records`` (one dict per act() call: ``step``,
 ``label``, ``kind``, ``n_simulate``, ``n_screened``, ``risk_before``, ``risk_after``, ``act_ms``,
 ``budget_spent``) and the counters ``n_simulate``, ``n_screened``, ``n_fallbacks``, ``n_exceptions`` and
-``first_traceback``. Any other submission
-may have none of them: each is read with a default, and the per-step row then holds only the step and its time.
+``first_traceback``. Any other submission may have none of them: each is read with a default, and the per-step
+row then holds only the step and its time.
 """
 
 from __future__ import annotations
@@ -73,8 +73,9 @@ def jsonable(value: Any) -> Any:
 
 def episode_stats(episode: dict, highres_calls: int) -> dict:
     """Per-episode figures: simulate calls (the agent's own count, else grid2op's), screen rows, fallbacks,
-    exceptions, steps whose act budget ran out (the search stopped early: on a slower machine a score can change;
-    None when the agent does not say) and act() wall-time percentiles."""
+    exceptions, steps whose budget ran out (simulate calls or act() milliseconds: the search stopped early there,
+    and with the time limit a slower machine may score differently; None when the agent does not say) and act()
+    wall-time percentiles."""
     ms = np.asarray(episode["act_seconds"]) * 1000.0
     steps, counters = max(len(ms), 1), episode["counters"]
     spent = [row["budget_spent"] for row in episode["steps"] if "budget_spent" in row]
