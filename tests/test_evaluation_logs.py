@@ -138,9 +138,9 @@ def test_agent_without_a_record_still_gets_its_steps(lost_run: dict) -> None:
     assert lost_run["episodes"][1]["budget_spent_steps"] is None  # nor says whether its budget ran out
 
 
-def test_steps_whose_act_budget_ran_out_are_counted():
-    """What the agent's step records say: the steps whose search the act budget stopped early (a score that may
-    change on a slower machine); None for an agent that does not say."""
+def test_steps_whose_budget_ran_out_are_counted():
+    """What the agent's step records say: the steps whose search its budget (simulate calls or act() time) stopped
+    early; None for an agent that does not say."""
     episode = {"act_seconds": [0.001, 1.2, 0.002], "counters": dict.fromkeys(COUNTERS, 0), "first_traceback": None}
     episode["steps"] = [{"step": 0, "budget_spent": False}, {"step": 1, "budget_spent": True}, {"step": 2}]
     assert episode_stats(episode, 0)["budget_spent_steps"] == 1
