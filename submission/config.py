@@ -77,7 +77,7 @@ def _list_of(item: Callable[[Any], str | None], what: str, *, empty: bool) -> Ca
 
 _positive_int = _integer(1, 100_000)
 
-#: every key config.json may hold. Grid facts (signature, attack lines) are written by training code.
+#: every key config.json may hold. The grid signature is written by training code.
 SCHEMA: dict[str, Key] = {
     "env_name": Key(None, _text, "the environment the model was built on (information only)"),
     "grid_signature": Key(None, _text, "hash of element names and substation layout (signature.py)"),
@@ -92,7 +92,6 @@ SCHEMA: dict[str, Key] = {
     "maintenance_horizon": Key(12, _integer(0, 10_000), "anticipate maintenance due within this many steps"),
     "widen_when_lost": Key(False, _boolean, "search the rest of the table when do-nothing ends the game"),
     "redispatch": Key(False, _boolean, "shift generation on top of the best topology when it is not enough"),
-    "attack_lines": Key([], _list_of(_text, "line names", empty=True), "lines an opponent may attack"),
     "screen": Key(False, _boolean, "rank candidates by a batched power flow before simulating (lightsim2grid)"),
     "confirm": Key(3, _integer(1, 100_000), "screened candidates confirmed by obs.simulate per search"),
     "widen_rho": Key(0.0, _number(0.0, 10.0, none=True), "screen the rest of the table while the top-K leaves this"),

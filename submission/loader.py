@@ -72,13 +72,6 @@ def check_manifest(model_dir: Path) -> dict:
     return manifest
 
 
-def check_attack_lines(config: dict, action_space: Any, path: Path) -> None:
-    names = {str(n) for n in action_space.name_line}
-    unknown = [n for n in config["attack_lines"] if n not in names]
-    if unknown:
-        raise ModelError(f"{path}: 'attack_lines' names lines this grid does not have: {unknown}")
-
-
 def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None, parameters: Any = None) -> SASAgent:
     """Build the agent from one model folder; ``overrides`` replace config keys (e.g. ``{"k": 10}``).
 
@@ -90,7 +83,6 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     raw = {**read_config(model_dir), **(overrides or {})}
     config = validate_config(raw, f"{path} (with overrides {overrides})" if overrides else path)
     check_manifest(model_dir)
-    check_attack_lines(config, action_space, path)
     table = ActionTable(model_dir / config["table"], action_space)
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))

@@ -7,7 +7,6 @@ import pytest
 from helpers import MODELS, SUBMISSION, env
 
 from submission import make_agent
-from submission.config import ModelError
 from submission.loader import load_agent
 from submission.redispatch import shifts as redispatch_shifts
 from submission.redispatch import unwind as redispatch_unwind
@@ -153,12 +152,6 @@ def test_competition_grids_play_legal_steps(name):
         agent = make_agent(e, SUBMISSION)
         _, infos = play(agent, e, seed=0, steps=5)
         assert len(infos) == 5 and not any(i["is_illegal"] for i in infos)
-
-
-def test_attack_lines_must_exist():
-    e = env(CASE14)
-    with pytest.raises(ModelError, match="attack_lines.*no_such_line"):
-        load_agent(e.action_space, MODELS / CASE14, {"attack_lines": ["no_such_line"]})
 
 
 def test_redispatch_shifts_move_generation_between_two_generators():

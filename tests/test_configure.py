@@ -38,12 +38,3 @@ def test_unknown_key_is_refused(tmp_path, capsys):
     before = (model / "config.json").read_text()
     assert main(["--model-dir", str(model), "--set", "kk=7"]) == 2
     assert "KEY one of" in capsys.readouterr().err and (model / "config.json").read_text() == before
-
-
-def test_from_env_reads_the_opponent(tmp_path):
-    model = tmp_path / "m"
-    shutil.copytree(MODELS / "l2rpn_case14_sandbox", model)
-    assert main(["--model-dir", str(model), "--from-env", "l2rpn_neurips_2020_track1"]) == 0
-    config = json.loads((model / "config.json").read_text())
-    assert len(config["attack_lines"]) == 10
-    assert "62_63_160" in config["attack_lines"]

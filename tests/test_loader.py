@@ -118,8 +118,6 @@ TAMPERED = [
     ("learned policy without its weights file", lambda model: (model / "weights.npz").unlink(),
      r"'policy' is 'learned' but .*weights\.npz does not exist"),
     ("k is not an integer", edit_config(k="10"), r"'k' must be an integer in \[0, 100000\] or null; found '10'"),
-    ("attack line the grid does not have", edit_config(attack_lines=["no_such_line"]),
-     r"'attack_lines' names lines this grid does not have: \['no_such_line'\]"),
     ("unknown policy mode", edit_config(policy="leaned"), r"'policy' must be one of 'table-order', 'learned'"),
 ]  # fmt: skip
 

@@ -5,8 +5,7 @@
 
 Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``, ``'"table-order"'``); only keys of the submission's
 config schema (``submission/config.py``) are accepted, and the result is validated before it is written.
-``--unset KEY`` removes a key (the default applies). ``--from-env NAME`` sets the keys that are facts of the
-environment rather than choices: the lines its opponent attacks (``attack_lines``).
+``--unset KEY`` removes a key (the default applies).
 """
 
 from __future__ import annotations
@@ -32,20 +31,6 @@ def parse_setting(text: str) -> tuple[str, object]:
         raise ValueError(f"value of {key} is not JSON: {value!r}") from exc
 
 
-def env_settings(name: str) -> dict:
-    """``attack_lines`` read from the environment ``name`` (the same in each mix of a multimix)."""
-    from training.scenarios import make_env, mixes
-
-    settings: dict = {}
-    for mix in mixes(make_env(name)).values():
-        lines = list(mix.get_kwargs().get("kwargs_opponent", {}).get("lines_attacked", []) or [])
-        found = {"attack_lines": [str(n) for n in lines]}
-        if settings and found != settings:
-            raise ValueError(f"the mixes of {name} differ in {sorted(k for k in found if found[k] != settings[k])}")
-        settings = found
-    return settings
-
-
 def earlier_runs(model_dir: Path) -> list[dict]:
     """The configure runs already recorded in MANIFEST.json, oldest first (each run keeps the ones before it)."""
     path = model_dir / "MANIFEST.json"
@@ -60,13 +45,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model-dir", type=Path, required=True, help="model folder holding config.json")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a config key to set (repeatable)")
     p.add_argument("--unset", action="append", default=[], metavar="KEY", help="a config key to remove (repeatable)")
-    p.add_argument("--from-env", metavar="NAME", help="also set attack_lines from this env")
     p.add_argument("--why", default="", help="the measurement behind the change, kept in MANIFEST.json")
     ns = p.parse_args(argv)
     path = ns.model_dir / "config.json"
     try:
-        settings = env_settings(ns.from_env) if ns.from_env else {}
-        settings.update(parse_setting(s) for s in ns.set)
+        settings = dict(parse_setting(s) for s in ns.set)
         config = json.loads(path.read_text())
         config.update(settings)
         for key in ns.unset:
