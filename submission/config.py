@@ -66,10 +66,10 @@ def _one_of(*choices: str) -> Callable[[Any], str | None]:
     return lambda value: None if value in choices else "one of " + ", ".join(repr(c) for c in choices)
 
 
-def _list_of(item: Callable[[Any], str | None], what: str, *, empty: bool) -> Callable[[Any], str | None]:
+def _list_of(item: Callable[[Any], str | None], what: str) -> Callable[[Any], str | None]:
     def check(value: Any) -> str | None:
-        if not isinstance(value, list) or (not value and not empty) or any(item(v) for v in value):
-            return f"a {'' if empty else 'non-empty '}list of {what}"
+        if not isinstance(value, list) or not value or any(item(v) for v in value):
+            return f"a non-empty list of {what}"
         return None
 
     return check
@@ -84,8 +84,8 @@ SCHEMA: dict[str, Key] = {
     "table": Key("actions.json", _text, "the action table's file name in the model folder"),
     "policy": Key("table-order", _one_of("table-order", "learned"), "how the table is ranked"),
     "weights": Key("weights.npz", _text, "the learned policy's file name in the model folder"),
-    "features": Key(None, _list_of(_text, "observation attribute names", empty=False), "policy inputs, in order"),
-    "hidden": Key(None, _list_of(_positive_int, "positive integers", empty=False), "hidden layer widths"),
+    "features": Key(None, _list_of(_text, "observation attribute names"), "policy inputs, in order"),
+    "hidden": Key(None, _list_of(_positive_int, "positive integers"), "hidden layer widths"),
     "k": Key(None, _integer(0, 100_000, none=True), "size of the action set (null: the whole table)"),
     "rho_threshold": Key(0.95, _number(0.0, 10.0), "act when max rho reaches this (0: at every step)"),
     "revert_rho": Key(0.8, _number(0.0, 10.0), "revert topology / unwind redispatch below this max rho"),
