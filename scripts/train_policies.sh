@@ -15,8 +15,9 @@ models=submission/models
 # ---- track 1 ----------------------------------------------------------------------------------------------------
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track1.npz \
   --out runs/pretrain_track1_e200/weights.npz --epochs 200
-# measured on validation seeds 50000-50009 (README, "Corrective redispatch"): redispatch and widen_when_lost help
-"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set redispatch=true --set widen_when_lost=true \
+# measured on validation seeds 50000-50009 (docs/experiments.md, "Corrective redispatch"): redispatch helps
+# (widen_when_lost, set here until issue 22, is gone: the one pipeline reads widen_rho, set below)
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set redispatch=true \
   --why "evaluate.py --seeds 50000-50009 (validation): no redispatch 69.33, redispatch 73.63, redispatch + widen_when_lost 73.70 (redispatch + emergency_full_table 67.59, + islanding check 70.37, + preventive n1 shifts 53.3-63.8: not kept). Seeds 0-9 with this config: 61.21 -> 61.34, every episode beyond do-nothing"
 # measured on validation seeds (README, "How the screened search was chosen"): the screened search
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set screen=true --set confirm=3 --set widen_rho=1.0 \

@@ -90,11 +90,14 @@ SCHEMA: dict[str, Key] = {
     "rho_threshold": Key(0.95, _number(0.0, 10.0), "act when max rho reaches this (0: at every step)"),
     "revert_rho": Key(0.8, _number(0.0, 10.0), "revert topology / unwind redispatch below this max rho"),
     "maintenance_horizon": Key(12, _integer(0, 10_000), "anticipate maintenance due within this many steps"),
-    "widen_when_lost": Key(False, _boolean, "search the rest of the table when do-nothing ends the game"),
     "redispatch": Key(False, _boolean, "shift generation on top of the best topology when it is not enough"),
     "screen": Key(False, _boolean, "rank candidates by a batched power flow before simulating (lightsim2grid)"),
     "confirm": Key(3, _integer(1, 100_000), "screened candidates confirmed by obs.simulate per search"),
-    "widen_rho": Key(0.0, _number(0.0, 10.0, none=True), "screen the rest of the table while the top-K leaves this"),
+    "widen_rho": Key(
+        0.0,
+        _number(0.0, 10.0, none=True),
+        "also the rest of the table while the best leaves max rho >= this (0: at once)",
+    ),
     "loss_margin": Key(0.0, _number(0.0, 10.0), "among candidates this close to the best risk, lowest losses win"),
     "revert_loss_margin": Key(
         None, _number(-1e6, 1e6, none=True), "revert only when its screened losses exceed do-nothing's by <= this (MW)"
@@ -105,7 +108,6 @@ SCHEMA: dict[str, Key] = {
     "shift_confirm": Key(
         None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
     ),
-    "lost_unitary_cap": Key(0, _integer(0, 100_000), "when lost: unitary topologies screened per substation"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
     "max_ms_per_step": Key(1000.0, _number(1.0, 60_000.0), "wall-clock budget of one act() in ms"),
 }

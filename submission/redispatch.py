@@ -1,21 +1,20 @@
 """Corrective redispatch: shift generation on top of the best topology when the topology alone is not enough.
 
 This project's addition to SAS (not in the paper). For every ordered pair of redispatchable generators the
-largest shift both ramps and limits allow this step is simulated on top of the best topology found; the best
-disjoint shifts are then combined (one grid2op action may redispatch any number of generators). Target dispatch
-persists in grid2op, so shifts repeated over a few steps accumulate; :func:`unwind` walks them back when the
-grid is safe again.
+largest shift both ramps and limits allow this step is a candidate on top of the best topology found; the best
+disjoint shifts are then combined (one grid2op action may redispatch any number of generators);
+``submission/pipeline.py`` scores and confirms them. Target dispatch persists in grid2op, so shifts repeated over
+a few steps accumulate; :func:`unwind` walks them back when the grid is safe again.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 
-from .search import Evaluator, SearchResult
+from .search import SearchResult
 
 #: smallest shift worth simulating (MW)
 MIN_SHIFT_MW = 0.5
@@ -44,32 +43,6 @@ def shifts(obs: Any, action_space: Any, base: SearchResult) -> Iterator[tuple[st
             shift = action_space({"redispatch": [(int(g_up), amount), (int(g_down), -amount)]})
             label = f"{base.label}+shift:{names[g_down]}>{names[g_up]}"
             yield label, base.action + shift, (int(g_up), int(g_down))
-
-
-def shift_generation(obs: Any, action_space: Any, base: SearchResult, evaluate: Evaluator) -> SearchResult | None:
-    """The lowest-risk of ``base`` alone, ``base`` + one shift, and ``base`` + the best disjoint shifts combined.
-
-    Stops where the step's budget runs out; returns None when nothing (``base`` included) is valid.
-    """
-    scored = []
-    for label, action, pair in shifts(obs, action_space, base):
-        value = evaluate(obs, action, label)
-        if evaluate.exhausted:
-            break
-        if value is not None and value < base.risk:
-            scored.append((value, label, action, pair))
-    if not scored:
-        return base if math.isfinite(base.risk) else None
-    scored.sort(key=lambda item: item[0])
-    best = SearchResult(scored[0][2], scored[0][1], scored[0][0], len(scored))
-    ranked = [(label, action, pair) for _, label, action, pair in scored]
-    for label, combined in combinations(ranked, np.arange(len(ranked), dtype=np.float64)):
-        value = evaluate(obs, combined, label)
-        if evaluate.exhausted:
-            break
-        if value is not None and value < best.risk:
-            best = SearchResult(combined, label, value, len(scored))
-    return best
 
 
 def combinations(shifts: list, ranks: np.ndarray) -> list[tuple[str, Any]]:

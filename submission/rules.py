@@ -4,7 +4,8 @@
 - when it is safe: reconnect a line whose cooldown is over, or bring a substation back to the reference
   topology (every connected element on bus 1) when loadings are low — each only if simulation says it helps;
 - respect cooldowns and maintenance: no candidate touches a substation in cooldown, no line under (or about to
-  go into) maintenance is reconnected, and lines due for maintenance soon are anticipated (see ``stress``).
+  go into) maintenance is reconnected, and lines due for maintenance soon are anticipated (see
+  :func:`maintenance_stress`).
 """
 
 from __future__ import annotations
@@ -111,50 +112,3 @@ def table_candidates(obs: Any, table: Any, indices: np.ndarray, action_space: An
     """``(label, action)`` of :func:`table_rows`, labelled by :func:`table_label`."""
     for index, action in table_rows(obs, table, indices, action_space):
         yield table_label(index), action
-
-
-def neighbourhood(obs: Any, action_space: Any, lines: np.ndarray) -> list[int]:
-    """The substations at both ends of ``lines`` and those one connected line away from them."""
-    ends = np.concatenate(
-        [np.asarray(action_space.line_or_to_subid)[lines], np.asarray(action_space.line_ex_to_subid)[lines]]
-    )
-    subs = set(int(s) for s in ends)
-    status = np.asarray(obs.line_status, dtype=bool)
-    origin, extremity = np.asarray(action_space.line_or_to_subid), np.asarray(action_space.line_ex_to_subid)
-    for a, b in zip(origin[status], extremity[status], strict=True):
-        if int(a) in subs or int(b) in subs:
-            subs.update((int(a), int(b)))
-    return sorted(subs)
-
-
-class UnitaryTopologies:
-    """Every unitary topology of each substation with at most ``max_elements`` elements (grid2op's
-    ``get_all_unitary_topologies_set``), enumerated once when the agent is built, never during an episode (a
-    substation of 16 elements has 32,767 of them); substations with more than ``cap`` configurations are sampled
-    (the same ``cap`` every time)."""
-
-    def __init__(self, action_space: Any, cap: int, max_elements: int = 12) -> None:
-        self.space, self.cap, self.slices = action_space, int(cap), sub_slices(np.asarray(action_space.sub_info))
-        self._targets: dict[int, list[np.ndarray]] = {}
-        for sub, n in enumerate(np.asarray(action_space.sub_info)):
-            if n <= max_elements:
-                self._targets[sub] = self._enumerate(sub)
-
-    def _enumerate(self, sub: int) -> list[np.ndarray]:
-        every = self.space.get_all_unitary_topologies_set(self.space, sub_id=sub)
-        if len(every) > self.cap:
-            rng = np.random.default_rng(sub)
-            every = [every[i] for i in sorted(rng.choice(len(every), size=self.cap, replace=False))]
-        return [np.asarray(a.set_bus)[self.slices[sub]].astype(np.int64) for a in every]
-
-    def targets(self, sub: int) -> list[np.ndarray]:
-        return self._targets.get(sub, [])
-
-    def candidates(self, obs: Any, subs: list[int]) -> Iterator[tuple[str, Any]]:
-        """The unitary topologies of ``subs``, pre-filtered like table actions."""
-        for sub in subs:
-            for n, target in enumerate(self.targets(sub)):
-                kept = prefilter(obs, sub, target, self.slices[sub])
-                if kept is not None:
-                    action = self.space({"set_bus": {"substations_id": [(sub, kept)]}})
-                    yield f"unitary:{self.space.name_sub[sub]}:{n}", action

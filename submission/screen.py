@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from . import lightsim
+from .risk import rows_max_rho
 from .sweep import Row, State, Sweeper, initial_voltages
 
 logger = logging.getLogger(__name__)
@@ -33,13 +35,6 @@ def _warn_once(why: str) -> None:
     if why not in _warned:
         _warned.add(why)
         logger.warning("screen: %s", why)
-
-
-def row_risk(rho: np.ndarray) -> np.ndarray:
-    """``search.risk`` of each row of a (rows, lines) rho matrix: max rho; a row with a non-finite rho is inf."""
-    rho = np.asarray(rho, dtype=np.float64)
-    top = rho.max(axis=-1, initial=-np.inf)
-    return np.where(np.all(np.isfinite(rho), axis=-1) & (rho.shape[-1] > 0), top, np.inf)
 
 
 @dataclass
@@ -62,11 +57,6 @@ class ScreenResult:
 class Screen:
     """Batched power flows of many candidate actions from one observation (lightsim2grid ScenarioSweep)."""
 
-    #: model a redispatch shift while a dispatch already runs, as if grid2op played it as asked (its optimiser
-    #: spreads it over other generators: rho off by 1e-3 to 5e-3). Good enough to rank shifts that simulate then
-    #: confirms; off, such rows are unsupported.
-    approximate_redispatch = False
-
     def __init__(self, action_space: Any, table_actions: list, ls: SimpleNamespace, parameters: Any) -> None:
         self._ls, self._space, cls = ls, action_space, type(action_space)
         self._ends = (np.asarray(cls.line_or_pos_topo_vect), np.asarray(cls.line_ex_pos_topo_vect))
@@ -81,7 +71,7 @@ class Screen:
             float(p.SOFT_OVERFLOW_THRESHOLD), float(p.HARD_OVERFLOW_THRESHOLD), int(p.NB_TIMESTEP_OVERFLOW_ALLOWED)
         )  # fmt: skip
         self._flows = Sweeper(ls, cls, protections)
-        self._do_nothing, self._sim, self._slack_pos = action_space({}), None, np.zeros(0, dtype=np.int64)
+        self._sim, self._slack_pos = None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
         self._last_state: tuple = (None, None, None)  # (observation, what else the state depends on, the state)
@@ -108,13 +98,10 @@ class Screen:
         ``parameters``: the environment's grid2op ``Parameters`` (``env.parameters``), whose overflow protections
         ``obs.simulate`` plays; None: protections not modelled (rows read their flows before any trip)."""
         try:
-            from lightsim2grid import LightSimBackend
-            from lightsim2grid.lightsim2grid_cpp import ElementType, ScenarioSweepCPP, TopoAction
-        except Exception as exc:  # ImportError, or a binary that does not load
+            ls = lightsim.load()
+        except Exception as exc:  # ImportError, a binary that does not load, or a name this release moved
             _warn_once(f"lightsim2grid cannot be imported ({exc!r}); candidates are simulated one by one")
             return None
-        ls = SimpleNamespace(LightSimBackend=LightSimBackend, ElementType=ElementType, TopoAction=TopoAction)
-        ls.Sweep = ScenarioSweepCPP
         try:
             return cls(action_space, list(table_actions), ls, parameters)
         except Exception as exc:
@@ -156,6 +143,7 @@ class Screen:
         table_index: list[int | None] | None = None,
         contingencies: Sequence[int] = (),
         next_dispatch: np.ndarray | None = None,
+        approximate_redispatch: bool = False,
     ) -> ScreenResult:
         """Screen ``actions`` from ``obs`` on the next step's forecast injections; never raises for a bad row.
 
@@ -164,8 +152,12 @@ class Screen:
             actions: grid2op actions: topologies, reconnections, reverts, balanced redispatch shifts.
             table_index: per action, its index in the table given to ``build`` (its conversion is reused), or None.
             contingencies: lines; ``contingency_risk[:, j]`` is the risk after also losing ``contingencies[j]``.
-            next_dispatch: do-nothing's simulated ``actual_dispatch`` when the caller has it: under a target
-                dispatch it gives the next step's generator setpoints (else the screen simulates do-nothing once).
+            next_dispatch: do-nothing's simulated ``actual_dispatch``: while a dispatch runs it gives the next step's
+                generator setpoints, which are grid2op's optimiser's (without it every row is unsupported: the
+                screen never simulates, the agent's budget does).
+            approximate_redispatch: model a redispatch shift while a dispatch already runs as if grid2op played
+                it as asked (its optimiser spreads it over other generators: rho off by 1e-3 to 5e-3); good enough
+                to rank shifts that simulate then confirms. Off, such rows are unsupported.
         """
         n, lines = len(actions), [int(c) for c in contingencies]
         if any(not 0 <= c < len(obs.line_status) for c in lines):
@@ -173,7 +165,7 @@ class Screen:
         if table_index is not None and len(table_index) != n:
             raise ValueError(f"{len(table_index)} table indices for {n} actions")
         try:
-            state = self._state(obs, next_dispatch) if n else None
+            state = self._state(obs, next_dispatch, approximate_redispatch) if n else None
             if state is None:
                 return ScreenResult.unsupported(n, len(lines))
             self.observe(obs)
@@ -214,20 +206,20 @@ class Screen:
                 set_bus[where] = np.where((final > 0) & ~state.out_pos[where], 3 - final, set_bus[where])
         return row if np.array_equal(set_bus, row.set_bus) else self._row(set_bus, row.set_status, row.redispatch)
 
-    def _state(self, obs: Any, next_dispatch: np.ndarray | None) -> State | None:
+    def _state(self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool) -> State | None:
         """``_new_state``, once per observation: the screens of one step (do-nothing, the action set, the rest of
         the table, shifts) share it (grid2op's ``Simulator.set_state`` copies the observation, ~5 ms on track 2).
         The observation is held, so that its ``id`` cannot come back as another's."""
         inputs = (int(obs.current_step), None if next_dispatch is None else np.asarray(next_dispatch).tobytes(),
-                  self.approximate_redispatch)  # fmt: skip
+                  approximate)  # fmt: skip
         held, held_inputs, state = self._last_state
         if held is obs and held_inputs == inputs:
             return state
-        state = self._new_state(obs, next_dispatch)
+        state = self._new_state(obs, next_dispatch, approximate)
         self._last_state = (obs, inputs, state)
         return state
 
-    def _new_state(self, obs: Any, next_dispatch: np.ndarray | None) -> State | None:
+    def _new_state(self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool) -> State | None:
         """The simulator put on the next step's forecast injections, or None when the screen cannot model them."""
         if self._sim is None or type(self._sim.current_obs) is not type(obs):
             self._sim = obs.get_simulator()
@@ -235,14 +227,14 @@ class Screen:
         if not isinstance(backend, self._ls.LightSimBackend):
             _warn_once(f"the simulator's backend is a {type(backend).__name__}, not a LightSimBackend")
             return None
-        injections = self._injections(obs, next_dispatch)
+        injections = self._injections(obs, next_dispatch, approximate)
         if injections is None:
             return None
         gen_set, room, load_p, load_q = injections
         self._sim.set_state(obs, new_gen_p=gen_set, new_load_p=load_p, new_load_q=load_q)
         if not self._sim.converged:
             return None
-        grid = backend._grid  # the LSGrid the sweep runs on, read as lightsim2grid's own ScenarioSweep reads it
+        grid = lightsim.grid(backend)  # the LSGrid the sweep runs on, as lightsim2grid's own ScenarioSweep reads it
         if self._slack_pos.size == 0:
             slack = [i for i, g in enumerate(grid.get_generators()) if g.is_slack or g.slack_weight > 0]
             self._slack_pos = np.asarray(type(obs).gen_pos_topo_vect)[slack]
@@ -259,25 +251,24 @@ class Screen:
             float(np.sum(load_p)), out, out_pos, np.asarray(counter),
         )  # fmt: skip
 
-    def _injections(self, obs: Any, next_dispatch: np.ndarray | None) -> tuple | None:
+    def _injections(self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool) -> tuple | None:
         """Generator setpoints (forecast plus the next step's actual dispatch), what grid2op lets a redispatch move
-        them to, and the forecast loads. Under a target dispatch the actual one is grid2op's optimiser's: from
-        ``next_dispatch``, or from simulating do-nothing (the current one when that ends the game)."""
+        them to (None: not modelled), and the forecast loads; None when the screen cannot model them. Under a
+        target dispatch the actual one is grid2op's optimiser's: ``next_dispatch``."""
         gen_p, gen_v, load_p, load_q = obs.get_forecasted_inj()
         if not np.allclose(gen_v, obs.gen_v, rtol=1e-5, atol=1e-3):
             _warn_once("a forecast changes generator voltage setpoints, which the screen does not model")
             return None
         dispatch, space = np.asarray(obs.actual_dispatch, dtype=np.float64), self._space
         dispatching = np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(dispatch) > 1e-7)
-        if dispatching and next_dispatch is not None:
+        if dispatching and next_dispatch is None:
+            return None
+        if dispatching:
             dispatch = np.asarray(next_dispatch, dtype=np.float64)
-        elif dispatching:
-            sim_obs, _, done, _ = obs.simulate(self._do_nothing)
-            dispatch = dispatch if done else np.asarray(sim_obs.actual_dispatch, dtype=np.float64)
         p = np.asarray(obs.gen_p, dtype=np.float64)
         room = (np.maximum(p - space.gen_max_ramp_down, space.gen_pmin) - 1e-6,
                 np.minimum(p + space.gen_max_ramp_up, space.gen_pmax) + 1e-6)  # fmt: skip
-        exact = not dispatching or self.approximate_redispatch
+        exact = not dispatching or approximate
         return np.asarray(gen_p, dtype=np.float64) + dispatch, room if exact else None, load_p, load_q
 
     def _classify(self, state: State, rows: list[Row | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -342,7 +333,7 @@ class Screen:
         lost = np.zeros((len(batch), state.status.size), dtype=bool)
         lost[idx.size + np.arange(pair_k.size), np.asarray(lines, dtype=int)[pair_j]] = True
         rho, losses, result.n_rows = self._flows.simulate(state, batch, lost)
-        risk = np.where(np.isnan(rho).all(axis=1), np.nan, row_risk(rho))
+        risk = np.where(np.isnan(rho).all(axis=1), np.nan, rows_max_rho(rho))
         result.risk[idx], result.losses[idx], result.supported[idx] = risk[: idx.size], losses[: idx.size], True
         result.supported[idx] &= ~np.isnan(risk[: idx.size])
         contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # a line the row loses anyway

@@ -39,8 +39,8 @@ CASE14, TRACK1 = "l2rpn_case14_sandbox", "l2rpn_neurips_2020_track1"
 CONFIGS = {
     "shipped": {},
     "eager": {"rho_threshold": 0.0},
-    "eager+redispatch": {"rho_threshold": 0.0, "redispatch": True, "widen_when_lost": True, "k": 5},
-    "screened": {"rho_threshold": 0.0, "screen": True, "redispatch": True, "lost_unitary_cap": 50},
+    "eager+redispatch": {"rho_threshold": 0.0, "redispatch": True, "widen_rho": 1.0, "k": 5},
+    "screened": {"rho_threshold": 0.0, "screen": True, "redispatch": True, "shift_confirm": 2},
     "shipped+screen": {"screen": True},
 }
 

@@ -206,9 +206,11 @@ def fake_simulate(outcome):
 
 
 @pytest.mark.parametrize("lost", [False, True])
-def test_widen_when_lost_only_when_do_nothing_ends_the_game(lost):
+def test_without_a_screen_the_rest_of_the_table_is_simulated_only_when_do_nothing_ends_the_game(lost):
+    """widen_rho 1.0 and no screen: the action set (k = 1) leaves the overload; the rest of the table cannot be
+    screened, so it is simulated only when do-nothing ends the game (what ``widen_when_lost`` did)."""
     e = env(CASE14)
-    agent = eager_agent(e, k=1, widen_when_lost=True)
+    agent = eager_agent(e, k=1, widen_rho=1.0)
     obs = e.reset()
     do_nothing = e.action_space({})
     # do-nothing ends the game (None) or merely overloads; no candidate clears the overload

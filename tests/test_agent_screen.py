@@ -75,7 +75,7 @@ def test_rows_the_screen_cannot_model_go_to_simulate(monkeypatch):
     e = env(CASE14)
     agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 0.0, "k": 4})
 
-    def nothing_modelled(obs, actions, table_index=None, contingencies=(), next_dispatch=None):
+    def nothing_modelled(obs, actions, table_index=None, contingencies=(), **_):
         return ScreenResult.unsupported(len(actions), len(contingencies))
 
     monkeypatch.setattr(agent.screen, "score", nothing_modelled)
@@ -121,22 +121,6 @@ def test_combinations_join_the_best_disjoint_shifts():
     assert [a for _, a in combos] == ["ef&cd", "ef&cd&ab"]
 
 
-def test_unitary_topologies_near_an_overloaded_line_are_prefiltered():
-    from submission.rules import UnitaryTopologies, neighbourhood
-
-    e = env(CASE14)
-    obs = e.reset(seed=0)
-    line = 0
-    subs = neighbourhood(obs, e.action_space, np.array([line]))
-    ends = {int(e.line_or_to_subid[line]), int(e.line_ex_to_subid[line])}
-    assert ends <= set(subs) and len(subs) > len(ends)
-    unitary = UnitaryTopologies(e.action_space, cap=10)
-    labels = [label for label, _ in unitary.candidates(obs, sorted(ends))]
-    assert 0 < len(labels) <= 20 and len(set(labels)) == len(labels)
-    obs.time_before_cooldown_sub[sorted(ends)] = 1
-    assert list(unitary.candidates(obs, sorted(ends))) == []
-
-
 def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet_step():
     e = env(CASE14)
     quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
@@ -158,7 +142,7 @@ def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet
     assert labels[0.0].startswith("table:") and agent.step_records[-1]["kind"] == "table"
     chosen = [label for label, _ in found].index(labels[0.0])
     assert losses[1 + chosen] < losses[0]
-    assert losses[1 + chosen] <= np.sort(losses[1:])[agent.n_confirm - 1]  # among the lowest-loss rows confirmed
+    assert losses[1 + chosen] <= np.sort(losses[1:])[agent.settings.n_confirm - 1]  # among the lowest-loss rows confirmed
 
 
 def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
@@ -193,10 +177,11 @@ def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_
 
 
 @pytest.mark.parametrize("shift_confirm", [None, 1])
-def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_many(shift_confirm):
+def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_many(shift_confirm, monkeypatch):
     """A dispatch runs: without ``shift_confirm`` the screen cannot model a shift and every one is simulated; with
     it, the screen ranks them approximately and confirms ``shift_confirm`` (plus those it cannot rank at all)."""
     from submission.redispatch import shifts
+    from submission.search import Evaluator
 
     e = env(CASE14)
     asp = e.action_space
@@ -206,18 +191,26 @@ def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_m
     assert not done and np.abs(obs.target_dispatch).sum() > 0
     config = {"screen": True, "redispatch": True, "rho_threshold": 0.0, "k": 0, "confirm": 1}
     agent = load_agent(asp, MODELS / CASE14, {**config, "shift_confirm": shift_confirm}, parameters=e.parameters)
+    simulated = []
+    real = Evaluator.__call__
+
+    def spy(self, obs, action, *args, **kwargs):
+        simulated.append(action)
+        return real(self, obs, action, *args, **kwargs)
+
+    monkeypatch.setattr(Evaluator, "__call__", spy)
     agent.reset(obs)
     agent.act(obs, 0.0, False)
     label = agent.step_records[-1]["label"].split("+shift:")[0]  # the topology the shifts went on top of
     rows = {table_label(i): agent.table[i] for i in range(len(agent.table))}
     base = SimpleNamespace(label=label, action=rows.get(label, asp({})))
-    single = [label for label in agent.evaluate.step_risks if label.count("+shift:") == 1]
     every = list(shifts(obs, asp, base))
+    single = [a for a in simulated if any(a == shift for _, shift, _ in every)]
     assert agent.step_records[-1]["kind"] == "redispatch" and agent.n_fallbacks == 0
     if shift_confirm is None:
-        assert sorted(single) == sorted(label for label, _, _ in every)
+        assert len(single) == len(every)
     else:
-        agent.screen.approximate_redispatch = True
-        ranked = np.isfinite(agent.screen.score(obs, [action for _, action, _ in every]).risk)
-        agent.screen.approximate_redispatch = False
+        dispatch = np.asarray(obs.actual_dispatch)  # any next dispatch: only whether rows are modelled matters
+        result = agent.screen.score(obs, [a for _, a, _ in every], next_dispatch=dispatch, approximate_redispatch=True)
+        ranked = np.isfinite(result.risk)
         assert ranked.any() and len(single) <= shift_confirm + int((~ranked).sum()) < len(every)

@@ -11,11 +11,11 @@ from training.configure import main
 def test_sets_keys_and_records_them(tmp_path):
     model = tmp_path / "m"
     shutil.copytree(MODELS / "l2rpn_case14_sandbox", model)
-    assert main(["--model-dir", str(model), "--set", "k=7", "--set", "widen_when_lost=true", "--why", "test"]) == 0
+    assert main(["--model-dir", str(model), "--set", "k=7", "--set", "widen_rho=1.0", "--why", "test"]) == 0
     config = json.loads((model / "config.json").read_text())
-    assert config["k"] == 7 and config["widen_when_lost"] is True
+    assert config["k"] == 7 and config["widen_rho"] == 1.0
     stage = json.loads((model / "MANIFEST.json").read_text())["configure"]
-    assert stage["set"] == {"k": 7, "widen_when_lost": True} and stage["why"] == "test"
+    assert stage["set"] == {"k": 7, "widen_rho": 1.0} and stage["why"] == "test"
     assert "config.json" in stage["files"] and "action_table" in json.loads((model / "MANIFEST.json").read_text())
     assert main(["--model-dir", str(model), "--unset", "k", "--why", "second"]) == 0
     assert "k" not in json.loads((model / "config.json").read_text())

@@ -1,24 +1,13 @@
-"""Risk and candidate filtering of the search, on hand-made simulate results (no grid needed)."""
+"""Simulation, budget and the one picker (``confirm``), on hand-made simulate results (no grid needed)."""
 
-import math
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from submission.search import (
-    LOST_CONTINGENCY_RHO,
-    STRESS_FAILURE_RISK,
-    Budget,
-    Candidate,
-    Evaluator,
-    Screened,
-    confirm,
-    maintenance_risk,
-    risk,
-    search,
-    simulated_risk,
-)
+from submission.risk import GAME_OVER_CONTINGENCY
+from submission.scorer import Candidate, NullScorer, Scored
+from submission.search import Budget, Evaluator, confirm, simulated_risk
 
 
 def sim_obs(rho):
@@ -45,13 +34,12 @@ class FakeObs:
         return sim_obs(rho), 0.0, done, info
 
 
-def test_risk_is_max_rho():
-    assert risk(sim_obs([0.2, 0.91, 0.5])) == pytest.approx(0.91)
-
-
-@pytest.mark.parametrize("rho", [[0.2, np.nan], [np.inf, 0.1], []])
-def test_risk_of_nan_or_empty_is_infinite(rho):
-    assert risk(sim_obs(rho)) == math.inf
+def simulate_all(obs, names, ev, baseline):
+    """What the agent does with the NullScorer: every candidate simulated in order, the best that beats the
+    baseline picked (the paper's search)."""
+    cands = [Candidate(x, x) for x in names]
+    scored, _ = NullScorer().score(obs, cands, [])
+    return confirm(obs, cands, scored, ev, baseline, 0, len(cands)).best
 
 
 @pytest.mark.parametrize(
@@ -70,7 +58,7 @@ def test_bad_candidates_are_dropped(outcome):
     assert simulated_risk(FakeObs({"a": outcome}), "a") is None
 
 
-def test_search_picks_minimum_risk_that_beats_do_nothing():
+def test_the_null_scorer_simulates_everything_and_picks_the_minimum_risk_that_beats_do_nothing():
     obs = FakeObs(
         {
             "a": ([1.1], False, ok_info()),
@@ -79,18 +67,19 @@ def test_search_picks_minimum_risk_that_beats_do_nothing():
             "d": ([0.95], False, ok_info()),
         }
     )
-    found = search(obs, [(x, x) for x in "abcd"], Evaluator(), baseline_risk=1.2)
+    found = simulate_all(obs, "abcd", Evaluator(), 1.2)
     assert found.label == "c" and found.risk == pytest.approx(0.9) and found.n_candidates == 4
+    assert obs.calls == list("abcd")
 
 
-def test_search_returns_none_when_nothing_beats_do_nothing():
+def test_nothing_is_picked_when_nothing_beats_do_nothing():
     obs = FakeObs({"a": ([1.3], False, ok_info()), "b": ([1.2], False, ok_info())})
-    assert search(obs, [("a", "a"), ("b", "b")], Evaluator(), baseline_risk=1.2) is None
+    assert simulate_all(obs, "ab", Evaluator(), 1.2) is None
 
 
-def test_search_when_do_nothing_fails_takes_any_valid_candidate():
+def test_when_do_nothing_fails_any_valid_candidate_wins():
     obs = FakeObs({"a": ([1.9], False, ok_info()), "b": RuntimeError("x")})
-    found = search(obs, [("a", "a"), ("b", "b")], Evaluator(), baseline_risk=None)
+    found = simulate_all(obs, "ab", Evaluator(), None)
     assert found.label == "a"
 
 
@@ -126,10 +115,14 @@ def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
         }
     )
     ev = Evaluator(stress="stress")
-    assert ev(obs, Act("fragile")) == STRESS_FAILURE_RISK
+    assert ev(obs, Act("fragile")) == GAME_OVER_CONTINGENCY
     assert ev(obs, Act("robust")) == pytest.approx(0.9)
-    found = search(obs, [("fragile", Act("fragile")), ("robust", Act("robust"))], ev, baseline_risk=None)
+    cands = [Candidate("fragile", Act("fragile")), Candidate("robust", Act("robust"))]
+    found = confirm(obs, cands, Scored.unknown(2), ev, None, 0, 2).best
     assert found.label == "robust"
+    # a maintenance risk the scorer modelled is used as it is: no stress simulation
+    obs.calls.clear()
+    assert ev(obs, Act("fragile"), maintenance=0.6) == pytest.approx(0.6) and obs.calls == ["fragile"]
 
 
 def test_stress_combination_that_is_illegal_falls_back_to_plain_risk():
@@ -141,7 +134,7 @@ def test_budget_of_calls_stops_the_search_and_keeps_the_best_so_far():
     obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abcd", [0.95, 0.6, 0.1, 0.05], strict=True)})
     ev = Evaluator(Budget(max_calls=2))
     ev.start_step()
-    found = search(obs, [(x, x) for x in "abcd"], ev, baseline_risk=1.5)
+    found = simulate_all(obs, "abcd", ev, 1.5)
     assert found.label == "b" and obs.calls == ["a", "b"] and ev.n_simulate == 2 and ev.exhausted
     ev.start_step()  # a new step has a new budget
     assert not ev.exhausted and ev(obs, "c") == pytest.approx(0.1)
@@ -152,7 +145,8 @@ def test_budget_of_time_stops_the_search():
     ev = Evaluator(Budget(max_ms=1.0))
     ev.start_step()
     ev.budget.started -= 1.0  # a second has passed
-    assert search(obs, [(x, x) for x in "ab"], ev, baseline_risk=1.5) is None and obs.calls == []
+    found = simulate_all(obs, "ab", ev, 1.5)  # one overtime confirmation, then nothing
+    assert found.label == "a" and obs.calls == ["a"] and ev.exhausted
 
 
 def test_episode_budget_is_shared_by_the_steps():
@@ -160,7 +154,7 @@ def test_episode_budget_is_shared_by_the_steps():
     ev = Evaluator(Budget(calls_left_in_episode=3))
     for _ in range(2):
         ev.start_step()
-        search(obs, [(x, x) for x in "ab"], ev, baseline_risk=1.5)
+        simulate_all(obs, "ab", ev, 1.5)
     assert obs.calls == ["a", "b", "a"] and ev.budget.calls_left_in_episode == 0
 
 
@@ -171,16 +165,10 @@ def test_a_raising_simulate_is_counted_with_its_traceback():
     assert ev.n_errors == 1 and "backend crashed" in ev.first_error
 
 
-# -- screen -> confirm ------------------------------------------------------------------------------------------
-def test_maintenance_risk_is_the_worst_loss_and_a_split_counts_high():
-    cont = np.array([[1.2, 0.9], [np.inf, 0.5]])
-    assert maintenance_risk(cont) == pytest.approx([1.2, LOST_CONTINGENCY_RHO])
-    assert maintenance_risk(np.zeros((2, 0))) == pytest.approx([0.0, 0.0])
-
-
+# -- scored -> confirm ------------------------------------------------------------------------------------------
 def screened(risk, losses=None, maint=None):
     n = len(risk)
-    return Screened(np.asarray(risk, float), np.asarray(losses or [0.0] * n, float), np.asarray(maint or [0.0] * n))
+    return Scored(np.asarray(risk, float), np.asarray(losses or [0.0] * n, float), np.asarray(maint or [0.0] * n))
 
 
 def test_confirm_simulates_the_best_screened_and_the_unmodelled_of_the_top_k():
@@ -188,24 +176,24 @@ def test_confirm_simulates_the_best_screened_and_the_unmodelled_of_the_top_k():
     obs = FakeObs(outcomes)
     cands = [Candidate(x, x) for x in "abcde"]
     # screened: a 0.91, b NaN (not modelled), c 0.69, d NaN beyond the top-2, e inf (game over)
-    found = confirm(obs, cands, screened([0.91, np.nan, 0.69, np.nan, np.inf]), Evaluator(), 1.0, 2, 2)
+    found = confirm(obs, cands, screened([0.91, np.nan, 0.69, np.nan, np.inf]), Evaluator(), 1.0, 2, 2).best
     assert obs.calls == ["c", "a", "b"] and found.label == "c" and found.risk == pytest.approx(0.7)
 
 
 def test_confirmed_risk_keeps_the_screened_maintenance_loss_and_must_beat_the_baseline():
     obs = FakeObs({"a": ([0.8], False, ok_info()), "b": ([0.85], False, ok_info())})
     cands = [Candidate("a", "a"), Candidate("b", "b")]
-    found = confirm(obs, cands, screened([0.9, 0.85], maint=[0.9, 0.0]), Evaluator(), 1.5, 2, 0)
+    found = confirm(obs, cands, screened([0.9, 0.85], maint=[0.9, 0.0]), Evaluator(), 1.5, 2, 0).best
     assert found.label == "b" and found.risk == pytest.approx(0.85)
-    assert confirm(obs, cands, screened([0.9, 0.85], maint=[0.9, 0.0]), Evaluator(), 0.85, 2, 0) is None
+    assert confirm(obs, cands, screened([0.9, 0.85], maint=[0.9, 0.0]), Evaluator(), 0.85, 2, 0).best is None
 
 
 def test_loss_margin_prefers_lower_losses_among_near_best():
     obs = FakeObs({"a": ([0.80], False, ok_info()), "b": ([0.81], False, ok_info()), "c": ([0.9], False, ok_info())})
     cands = [Candidate(x, x) for x in "abc"]
     info = screened([0.80, 0.81, 0.9], losses=[30.0, 20.0, 10.0])
-    assert confirm(obs, cands, info, Evaluator(), None, 3, 0, loss_margin=0.0).label == "a"
-    assert confirm(obs, cands, info, Evaluator(), None, 3, 0, loss_margin=0.02).label == "b"
+    assert confirm(obs, cands, info, Evaluator(), None, 3, 0, loss_margin=0.0).best.label == "a"
+    assert confirm(obs, cands, info, Evaluator(), None, 3, 0, loss_margin=0.02).best.label == "b"
 
 
 def test_a_screen_that_spent_the_time_still_gets_one_confirmation():
@@ -213,22 +201,54 @@ def test_a_screen_that_spent_the_time_still_gets_one_confirmation():
     ev = Evaluator(Budget(max_ms=1.0))
     ev.start_step()
     ev.budget.started -= 1.0  # the screen took the whole budget
-    found = confirm(obs, [Candidate("a", "a"), Candidate("b", "b")], screened([0.7, 0.6]), ev, 1.0, 2, 0)
+    found = confirm(obs, [Candidate("a", "a"), Candidate("b", "b")], screened([0.7, 0.6]), ev, 1.0, 2, 0).best
     assert found.label == "b" and obs.calls == ["b"] and ev.exhausted
     assert ev(obs, "a", "a", overtime=True) is None and obs.calls == ["b"]  # once per step
     ev = Evaluator(Budget(max_calls=0, max_ms=1.0))  # the call limits are never exceeded
     ev.start_step()
-    assert confirm(obs, [Candidate("a", "a")], screened([0.7]), ev, 1.0, 1, 0) is None
+    assert confirm(obs, [Candidate("a", "a")], screened([0.7]), ev, 1.0, 1, 0).best is None
 
 
 def test_confirm_does_not_simulate_what_the_screen_shows_losing_to_the_baseline():
     obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abc", [0.97, 1.2, 0.5], strict=True)})
     cands = [Candidate(x, x) for x in "abc"]
     # baseline 1.0: a (0.97) may win, b (1.2) cannot, c is not modelled and is among the first 3: simulated
-    found = confirm(obs, cands, screened([0.97, 1.2, np.nan]), Evaluator(), 1.0, 3, 3)
+    found = confirm(obs, cands, screened([0.97, 1.2, np.nan]), Evaluator(), 1.0, 3, 3).best
     assert obs.calls == ["a", "c"] and found.label == "c"
     obs.calls.clear()
-    assert confirm(obs, cands[:2], screened([1.2, 1.3]), Evaluator(), 1.0, 3, 0) is None and obs.calls == []
+    assert confirm(obs, cands[:2], screened([1.2, 1.3]), Evaluator(), 1.0, 3, 0).best is None and obs.calls == []
     # no baseline (do-nothing ends the game): every one of the best screened is simulated
-    assert confirm(obs, cands[:2], screened([1.2, 1.3]), Evaluator(), None, 3, 0).label == "a"
+    assert confirm(obs, cands[:2], screened([1.2, 1.3]), Evaluator(), None, 3, 0).best.label == "a"
     assert obs.calls == ["a", "b"]
+
+
+# -- the two bugs of issue 22 ------------------------------------------------------------------------------------
+def test_the_baseline_filter_comes_before_the_loss_tie_break():
+    """Confirmed risks 0.90 and 0.915 (the second with lower screened losses), baseline 0.91, margin 0.02: 0.90
+    beats the baseline and wins (the old picker took the lower-loss 0.915, then lost it to the baseline)."""
+    obs = FakeObs({"a": ([0.90], False, ok_info()), "b": ([0.915], False, ok_info())})
+    cands = [Candidate("a", "a"), Candidate("b", "b")]
+    info = screened([0.90, 0.915], losses=[30.0, 20.0])
+    found = confirm(obs, cands, info, Evaluator(), 0.91, 2, 0, loss_margin=0.02).best
+    assert found is not None and found.label == "a" and found.risk == pytest.approx(0.90)
+
+
+class StressedFake(FakeObs):
+    """``simulate`` of ``action + stress`` (the lines due for maintenance out) answers ``<action>+stress``."""
+
+    def simulate(self, action):
+        return super().simulate(f"{action[0]}+stress" if isinstance(action, tuple) else action)
+
+
+def test_an_unmodelled_row_is_judged_by_its_simulation_and_the_stress_test():
+    """A line is due for maintenance and the scorer could not model a candidate (a reconnection with an unknown
+    bus, a shift under a running dispatch): its maintenance risk is simulate's stress test, not a made-up 3.0 that
+    could never win."""
+    obs = StressedFake({"reco": ([0.70], False, ok_info()), "reco+stress": ([0.80], False, ok_info()),
+                        "topo": ([0.85], False, ok_info())})  # fmt: skip
+    cands = [Candidate("reco", Act("reco")), Candidate("topo", Act("topo"))]
+    info = Scored(np.array([np.nan, 0.9]), np.array([np.nan, 10.0]), np.array([np.nan, 0.9]))  # topo: modelled
+    ev = Evaluator(stress="stress")
+    found = confirm(obs, cands, info, ev, 0.95, 3, 1).best
+    assert found is not None and found.label == "reco" and found.risk == pytest.approx(0.80)
+    assert obs.calls == ["topo", "reco", "reco+stress"]  # the modelled row needs no stress simulation

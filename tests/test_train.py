@@ -102,7 +102,7 @@ def test_export_ships_the_config_the_rollouts_played(runs):
     shipped = json.loads((runs / "model0" / "config.json").read_text())
     assert config == {**shipped, "policy": "learned", "weights": "weights.npz", "hidden": [8, 8, 8]}
     agent = load_agent(env(GRID).action_space, model)
-    assert type(agent.policy).__name__ == "MLPPolicy" and agent.k == 3
+    assert type(agent.policy).__name__ == "MLPPolicy" and agent.settings.k == 3
     obs = env(GRID).reset(seed=0)
     _, _, _, info = env(GRID).step(agent.act(obs, 0.0, False))
     assert not info["is_illegal"] and not info["is_ambiguous"]
@@ -330,13 +330,14 @@ def test_critical_episode_hands_over_lead_steps_before_the_moment_the_do_nothing
 
 @pytest.mark.parametrize("overrides", [None, {"k": 5}])
 def test_worker_plays_the_config_as_it_ships(tmp_path, overrides):
-    model = model_copy(tmp_path, redispatch=True, widen_when_lost=True, screen=True, confirm=2)
+    model = model_copy(tmp_path, redispatch=True, widen_rho=1.0, screen=True, confirm=2)
     n_features = extract(env(GRID).reset(seed=0), read_config(model)["features"]).size
     net = PolicyNet(n_features, len(load_agent(env(GRID).action_space, model).table), (8, 8, 8))
     worker = RolloutWorker(GRID, model, net.to_params(), SharedNoiseTable(10000, 1), overrides=overrides)
     agent = worker.agent
-    assert agent.redispatch and agent.widen_when_lost and agent.screen is not None and agent.n_confirm == 2
-    assert agent.k == (overrides or {"k": 3})["k"] and agent.policy is worker.policy
+    settings = agent.settings
+    assert settings.redispatch and settings.widen_rho == 1.0 and agent.screen is not None and settings.n_confirm == 2
+    assert settings.k == (overrides or {"k": 3})["k"] and agent.policy is worker.policy
     assert worker.info()["config"] == {**read_config(model), **(overrides or {})}
     assert not worker.info()["noise_mapped"]  # in-process: the learner's own table, not a copy
     assert worker.evaluate_theta(net.get_flat(), EpisodeSpec(0, 10002, 0, 10))[1] == 10

@@ -1,7 +1,7 @@
 """Set inference keys of a model folder's config.json (K, thresholds, switches) and record it in MANIFEST.json.
 
     python -m training.configure --model-dir submission/models/l2rpn_neurips_2020_track1 \\
-        --set widen_when_lost=true --why "evaluate.py seeds 50000-50009: ..."
+        --set widen_rho=1.0 --why "evaluate.py seeds 50000-50009: ..."
 
 Values are parsed as JSON (``true``, ``0.95``, ``null``, ``100``, ``'"table-order"'``); only keys of the submission's
 config schema (``submission/config.py``) are accepted, and the result is validated before it is written.

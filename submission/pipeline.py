@@ -1,0 +1,253 @@
+"""SAS's decision pipeline (paper section 4.1; ../shared/DESIGN.md "data flow"): one way through, one path.
+
+Candidate sources propose (the safety rules' reconnections, reverts and unwinds; the policy's ranking of the table,
+the action set first; generation shifts on top of the best; on quiet steps, topologies that lower the losses), the
+scorer scores them all at once (``submission/scorer.py``: the screen, or nothing), ``search.confirm`` simulates the
+best and picks. With the :class:`~submission.scorer.NullScorer` every candidate is simulated: the paper's search,
+through the same stages. Data goes one way: no stage calls back into an earlier one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import redispatch, risk, rules
+from .policy import top_k
+from .scorer import Candidate, Scored
+from .search import Confirmed, Evaluator, SearchResult, confirm
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The config keys the pipeline reads (``submission/config.py`` documents each)."""
+
+    k: int
+    rho_threshold: float
+    revert_rho: float
+    maintenance_horizon: int
+    redispatch: bool
+    n_confirm: int
+    widen_rho: float | None
+    loss_margin: float
+    revert_loss_margin: float | None
+    loss_topology_gain: float | None
+    shift_confirm: int | None
+
+    @classmethod
+    def from_config(cls, config: dict, table_size: int) -> Settings:
+        def maybe(key: str, kind: type) -> Any:
+            return None if config[key] is None else kind(config[key])
+
+        return cls(
+            table_size if config["k"] is None else int(config["k"]), float(config["rho_threshold"]),
+            float(config["revert_rho"]), int(config["maintenance_horizon"]), bool(config["redispatch"]),
+            int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
+            maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
+        )  # fmt: skip
+
+
+@dataclass
+class Step:
+    """One observation as the stages see it: the lines due for maintenance, the next step's dispatch (while one
+    runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
+    screened losses, and whether the step is quiet (no line at or above the threshold, now or after do-nothing)."""
+
+    obs: Any
+    due: list[int]
+    next_dispatch: np.ndarray | None
+    do_nothing: float | None
+    losses: float
+    quiet: bool
+
+
+def _dispatching(obs: Any) -> bool:
+    return bool(np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7))
+
+
+def due_lines(obs: Any, horizon: int) -> list[int]:
+    """The connected lines whose maintenance starts within ``horizon`` steps: every candidate is judged under
+    their loss too."""
+    t = np.asarray(obs.time_next_maintenance)
+    return [int(x) for x in np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status, dtype=bool))]
+
+
+class Pipeline:
+    """The stages of one act(), on one scorer and one :class:`~submission.search.Evaluator` (the step's budget)."""
+
+    def __init__(
+        self, action_space: Any, table: Any, policy: Any, settings: Settings, scorer: Any, evaluate: Evaluator
+    ) -> None:
+        self.space, self.table, self.policy, self.settings = action_space, table, policy, settings
+        self.scorer, self.evaluate = scorer, evaluate
+        self.do_nothing = action_space({})
+        self.n_screened = self.step_screened = 0
+
+    # -- the step's state -------------------------------------------------------------------------------------------
+    def begin(self, obs: Any) -> Step:
+        """Do-nothing scored first: a step the scorer calls quiet pays no simulation. While a dispatch runs,
+        do-nothing is simulated first (inside the budget): the next step's setpoints are grid2op's to compute."""
+        s, dn = self.settings, [Candidate("do-nothing", self.do_nothing)]
+        self.evaluate.stress = rules.maintenance_stress(obs, self.space, s.maintenance_horizon)
+        self.step_screened, due, next_dispatch, simulated = 0, due_lines(obs, s.maintenance_horizon), None, None
+        if _dispatching(obs):
+            simulated = self.evaluate(obs, self.do_nothing, maintenance=0.0)  # its maintenance risk: below
+            last = self.evaluate.last_obs
+            next_dispatch = None if last is None else np.asarray(last.actual_dispatch, dtype=np.float64)
+        scored = self._score(obs, dn, due, next_dispatch)
+        maint, value, rho = float(scored.maint[0]), float(scored.risk[0]), np.asarray(obs.rho, dtype=np.float64)
+        quiet = bool(np.isfinite(value) and np.isfinite(maint) and np.all(np.isfinite(rho)))
+        quiet = quiet and rho.max(initial=0.0) < s.rho_threshold and value < s.rho_threshold
+        if simulated is not None:
+            known = maint if np.isfinite(maint) else self.evaluate.stress_test(obs, self.do_nothing)
+            simulated = risk.combined(simulated, known)
+        elif not quiet:
+            simulated = self.evaluate(obs, self.do_nothing, maintenance=maint)
+        if simulated is not None or not quiet:
+            quiet = not rules.needs_action(obs, simulated, s.rho_threshold)
+        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet)
+
+    # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
+    def quiet_step(self, step: Step) -> SearchResult | None:
+        """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch, else (with
+        ``loss_topology_gain``) a topology that lowers the losses: each played only below the threshold (the revert
+        threshold for the last three)."""
+        obs, s = step.obs, self.settings
+        found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
+        if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
+            found = self._revert(step)
+            if found is None and s.redispatch:
+                unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.space)]
+                found = self._confirm_all(step, unwind, s.revert_rho)
+            if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
+                found = self._lower_losses(step)
+        return found
+
+    def _revert(self, step: Step) -> SearchResult | None:
+        """The best revert to the reference topology; with ``revert_loss_margin``, only among those whose screened
+        losses exceed do-nothing's by at most the margin (one the scorer cannot model stays a candidate): a
+        topology that also lowered the losses is kept."""
+        reverts = [Candidate(label, action) for label, action in rules.reverts(step.obs, self.space)]
+        margin, keep = self.settings.revert_loss_margin, None
+        if margin is not None and np.isfinite(step.losses):
+
+            def keep(scored: Scored) -> np.ndarray:
+                return np.flatnonzero(~(np.isfinite(scored.losses) & (scored.losses > step.losses + margin)))
+
+        return self._confirm_all(step, reverts, self.settings.revert_rho, keep)
+
+    def _lower_losses(self, step: Step) -> SearchResult | None:
+        """Among the policy's top-K, the table topologies whose screened losses are below do-nothing's by
+        ``loss_topology_gain`` MW or more and whose screened risk stays below the revert threshold; the ``confirm``
+        lowest-loss of them confirmed, the best played below the revert threshold (the score pays for losses)."""
+        s, limit = self.settings, step.losses - self.settings.loss_topology_gain
+
+        def keep(scored: Scored) -> np.ndarray:
+            value, losses = scored.risk, scored.losses
+            ok = np.flatnonzero(np.isfinite(value) & (value < s.revert_rho) & np.isfinite(losses) & (losses <= limit))
+            return ok[np.argsort(losses[ok], kind="stable")][: s.n_confirm]
+
+        table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
+        return self._confirm(step, table, s.revert_rho, keep=keep).best
+
+    # -- a step that needs action: the action set, the rest of the table, generation shifts -------------------------
+    def risk_step(self, step: Step) -> SearchResult | None:
+        """Reconnections and the policy's top-K scored, the best confirmed (rows the scorer cannot model are
+        simulated among those); while the best leaves max rho at ``widen_rho`` or above, the rest of the table
+        (``widen_rho`` 0: the whole table at once; null: never; rows the scorer cannot model are simulated there
+        only when do-nothing ends the game); then generation shifts on top of the best."""
+        obs, s, lost = step.obs, self.settings, step.do_nothing is None
+        ranking = top_k(self.policy.scores(obs), len(self.table))
+        top = set(int(i) for i in ranking[: s.k])
+        first, rest = self._reconnections(obs), []
+        for candidate in self._table_candidates(obs, ranking):
+            (first if candidate.row in top else rest).append(candidate)
+        n_top = len(first)
+        if s.widen_rho is not None and s.widen_rho <= 0:  # the whole table at once
+            first, rest = first + rest, []
+        found = self._confirm(step, first, step.do_nothing, first_k=n_top).best
+        if rest and s.widen_rho is not None and (found is None or found.risk >= s.widen_rho):
+            baseline = found.risk if found else step.do_nothing
+            found = self._confirm(step, rest, baseline, first_k=len(rest) if lost else 0).best or found
+        if s.redispatch and (found is None or found.risk >= s.rho_threshold) and not self.evaluate.exhausted:
+            base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if lost else step.do_nothing, 0)
+            # under a running dispatch the screen ranks shifts approximately (lost: always), ``shift_confirm`` many
+            # confirmed when the grid is not lost
+            ranked_only = s.shift_confirm is not None and not lost and step.next_dispatch is not None
+            approximate = lost or s.shift_confirm is not None
+            found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
+        return found
+
+    def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
+        """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model
+        confirmed; then the best disjoint shifts combined (two, then three), scored and confirmed. The lowest risk
+        wins; a shift only simulation ranked is combined only when it beat ``base``."""
+        shifts = list(redispatch.shifts(step.obs, self.space, base))
+        candidates = [Candidate(label, action) for label, action, _ in shifts]
+        if not candidates or self.evaluate.exhausted:
+            return base if math.isfinite(base.risk) else None
+        single = self._confirm(step, candidates, base.risk, len(candidates), None, n_confirm, approximate)
+        best, scored = single.best or base, single.scored.risk
+        confirmed = np.where(single.risks < base.risk, single.risks, np.inf)
+        combos = redispatch.combinations(shifts, np.where(np.isfinite(scored), scored, confirmed))
+        if combos:
+            combined = [Candidate(label, action) for label, action in combos]
+            best = self._confirm(step, combined, best.risk, len(combined), approximate=approximate).best or best
+        return best if math.isfinite(best.risk) else None
+
+    # -- sources ----------------------------------------------------------------------------------------------------
+    def _reconnections(self, obs: Any) -> list[Candidate]:
+        lines = rules.reconnections(obs, self.space, self.settings.maintenance_horizon)
+        return [Candidate(label, action) for label, action in lines]
+
+    def _table_candidates(self, obs: Any, ranking: np.ndarray) -> list[Candidate]:
+        """The table actions of ``ranking`` the rules allow, in that order; a stripped action (disconnected
+        elements) is not the table's, so the screen converts it anew."""
+        candidates = []
+        for index, action in rules.table_rows(obs, self.table, ranking, self.space):
+            reuse = index if action is self.table[index] else None
+            candidates.append(Candidate(rules.table_label(index), action, reuse, index))
+        return candidates
+
+    # -- score, then confirm -----------------------------------------------------------------------------------------
+    def _score(
+        self, obs: Any, candidates: list[Candidate], due: list[int], next_dispatch: Any, approximate: bool = False
+    ) -> Scored:
+        scored, rows = self.scorer.score(
+            obs, candidates, due, next_dispatch=next_dispatch, approximate_redispatch=approximate
+        )
+        self.n_screened += rows
+        self.step_screened += rows
+        return scored
+
+    def _confirm(
+        self,
+        step: Step,
+        candidates: list[Candidate],
+        baseline: float | None,
+        first_k: int = 0,
+        keep: Callable[[Scored], np.ndarray] | None = None,
+        n_confirm: int | None = None,
+        approximate: bool = False,
+    ) -> Confirmed:
+        """Score ``candidates``, keep what ``keep`` keeps of them (indices), confirm the best ``n_confirm`` (config
+        ``confirm``) and the unmodelled among the first ``first_k`` (:func:`~submission.search.confirm`)."""
+        s = self.settings
+        if not candidates or self.evaluate.exhausted:
+            return Confirmed(None, np.full(len(candidates), math.inf), Scored.unknown(len(candidates)))
+        scored = self._score(step.obs, candidates, step.due, step.next_dispatch, approximate)
+        if keep is not None:
+            kept = keep(scored)
+            candidates, scored = [candidates[i] for i in kept], scored.subset(kept)
+        n = s.n_confirm if n_confirm is None else n_confirm
+        return confirm(step.obs, candidates, scored, self.evaluate, baseline, n, first_k, s.loss_margin)
+
+    def _confirm_all(
+        self, step: Step, candidates: list[Candidate], baseline: float, keep: Callable | None = None
+    ) -> SearchResult | None:
+        """:meth:`_confirm` with every row the scorer cannot model simulated (the rules' few candidates)."""
+        return self._confirm(step, candidates, baseline, first_k=len(candidates), keep=keep).best

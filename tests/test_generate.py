@@ -1,0 +1,178 @@
+"""training.generate: the generated env folder grid2op makes, the CLI's errors, resume, and the pure pieces.
+
+The fast tests use the committed generated week (data/generated/track2_x1_week, made by the command in its
+MANIFEST.json) and never need the generator's own environment; the one test that runs chronix2grid is slow and
+skipped where that environment has not been built.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from training import generate, generate_cases, generate_env, generate_venv
+from training.scenarios import make_env, mixes
+
+ROOT = Path(__file__).resolve().parents[1]
+WEEK_ENV = ROOT / "data" / "generated" / "track2_x1_week"
+WEEK = "2012-07-02_00"
+STEPS = 7 * 288 - 2  # chronix2grid writes 2015 rows for a week; grid2op plays rows - 1 steps
+
+
+@pytest.fixture(scope="module")
+def week_env():
+    env = make_env(str(WEEK_ENV))
+    yield env
+    env.close()
+
+
+def bundled_x1():
+    env = make_env("l2rpn_neurips_2020_track2", test=True)
+    return env, mixes(env)["x1"]
+
+
+def test_committed_week_is_an_env_grid2op_makes(week_env):
+    multi, x1 = bundled_x1()
+    try:
+        assert list(week_env.name_load) == list(x1.name_load)
+        assert list(week_env.name_gen) == list(x1.name_gen)
+        assert list(week_env.name_line) == list(x1.name_line)
+    finally:
+        multi.close()
+    assert week_env.chronics_handler.available_chronics()[0].endswith(WEEK)
+    assert week_env.chronics_handler.max_timestep() == STEPS
+    obs = week_env.reset()
+    assert (obs.year, obs.month, obs.day, obs.hour_of_day) == (2012, 7, 2, 0)
+    forecast, *_ = obs.simulate(week_env.action_space(), time_step=1)
+    assert np.all(np.isfinite(forecast.load_p)) and not np.allclose(forecast.load_p, obs.load_p)
+    assert 0.0 < obs.prod_p[week_env.gen_renewable].sum() < obs.prod_p.sum()
+
+
+def test_committed_week_files_are_the_manifests():
+    manifest = json.loads((WEEK_ENV / generate_env.MANIFEST).read_text())
+    assert manifest["grid"] == "l2rpn_neurips_2020_track2/x1" and manifest["generator"]["chronix2grid"] == "1.2.0.post1"
+    assert set(manifest["weeks"]) == {WEEK}
+    assert generate_env.file_digest(WEEK_ENV / "chronics" / WEEK) == manifest["weeks"][WEEK]["sha256"]
+    assert manifest["weeks"][WEEK]["seeds"] == generate_env.week_seeds(10000, dt.date(2012, 7, 2), 0)
+
+
+def test_committed_week_maintenance_is_drawn_within_the_meta(week_env):
+    plan = pd.read_csv(WEEK_ENV / "chronics" / WEEK / generate_env.MAINTENANCE, sep=";")
+    meta = json.loads((WEEK_ENV / "maintenance_meta.json").read_text())
+    assert list(plan.columns) == list(week_env.name_line)
+    out = plan.columns[plan.sum() > 0]
+    assert set(out) <= set(meta["line_to_maintenance"])
+    times = pd.date_range("2012-07-02", periods=len(plan), freq="5min")
+    busy = plan.sum(axis=1) > 0
+    assert ((times.hour[busy] >= 9) & (times.hour[busy] < 17)).all() and (times.weekday[busy] < 5).all()
+
+
+def run_cli(*args: str) -> int:
+    return generate.main(list(args))
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--env", "l2rpn_case14_sandbox", "--start", "2012-01-02", "--seed", "10000"], "unknown env"),
+        (["--env", "l2rpn_neurips_2020_track1", "--start", "2012-01-02", "--seed", "500"], "not a training seed"),
+    ],
+)
+def test_cli_refuses_bad_env_and_seed(tmp_path, capsys, flags, message):
+    assert run_cli(*flags, "--out", str(tmp_path / "out")) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_refuses_a_bad_date(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        run_cli("--env", "l2rpn_neurips_2020_track1", "--start", "2012-02-30", "--seed", "10000", "--out", str(tmp_path))
+    assert exit_.value.code == 2 and "bad date '2012-02-30'" in capsys.readouterr().err
+
+
+def test_cli_refuses_a_folder_of_another_grid_or_seed(tmp_path, capsys):
+    shutil.copytree(WEEK_ENV, tmp_path / "env")
+    for env, seed in (("l2rpn_neurips_2020_track1", "10000"), ("l2rpn_neurips_2020_track2/x1", "10001")):
+        assert run_cli("--env", env, "--start", "2012-07-02", "--seed", seed, "--out", str(tmp_path / "env")) == 2
+        assert "a folder holds one grid and one seed" in capsys.readouterr().err
+
+
+def test_missing_solver_says_how_to_install_one(tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(generate_venv.GeneratorError, match="pip install cbcbox"):
+        generate_venv.find_solver(tmp_path / "venv")
+
+
+def test_resume_keeps_weeks_and_needs_no_generator(tmp_path, capsys):
+    shutil.copytree(WEEK_ENV, tmp_path / "env")
+    before = generate_env.file_digest(tmp_path / "env" / "chronics" / WEEK)
+    nowhere = tmp_path / "no-venv"
+    flags = ["--env", "l2rpn_neurips_2020_track2", "--start", "2012-07-02", "--seed", "10000", "--json"]
+    assert run_cli(*flags, "--out", str(tmp_path / "env"), "--generator-venv", str(nowhere)) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [(w["week"], w["status"]) for w in report["weeks"]] == [(WEEK, "kept")]
+    assert not nowhere.exists()
+    assert generate_env.file_digest(tmp_path / "env" / "chronics" / WEEK) == before
+    assert len(json.loads((tmp_path / "env" / generate_env.MANIFEST).read_text())["commands"]) == 2
+
+
+def test_week_seeds_are_a_pure_function_of_seed_date_and_scenario():
+    monday = dt.date(2012, 3, 5)
+    seeds = generate_env.week_seeds(10000, monday, 0)
+    assert seeds == generate_env.week_seeds(10000, monday, 0)
+    others = [generate_env.week_seeds(10001, monday, 0), generate_env.week_seeds(10000, monday, 1)]
+    others.append(generate_env.week_seeds(10000, monday + dt.timedelta(days=7), 0))
+    assert all(o != seeds for o in others) and set(seeds) == set(generate_env.SEEDS)
+
+
+def test_draw_maintenance_follows_probability_cap_hours_and_weekdays():
+    times = pd.date_range("2012-07-06", periods=3 * 288, freq="5min")  # Friday, Saturday, Sunday
+    meta = {"line_to_maintenance": ["a", "b"], "maintenance_starting_hour": 9, "maintenance_ending_hour": 17,
+            "daily_proba_per_month_maintenance": [1.0] * 12, "max_daily_number_per_month_maintenance": [1] * 12}  # fmt: skip
+    plan = generate_env.draw_maintenance(["a", "b", "c"], meta, times, seed=3)
+    assert plan["c"].sum() == 0 and plan[["a", "b"]].sum(axis=1).max() == 1  # the cap: one line a day
+    assert plan[["a", "b"]].to_numpy().sum() == 8 * 12  # Friday 9:00-17:00 only: 96 steps
+    assert (times[plan.sum(axis=1) > 0].hour.unique() == list(range(9, 17))).all()
+    assert plan.equals(generate_env.draw_maintenance(["a", "b", "c"], meta, times, seed=3))
+    none = {**meta, "daily_proba_per_month_maintenance": [0.0] * 12}
+    assert generate_env.draw_maintenance(["a", "b"], none, times, seed=3).to_numpy().sum() == 0
+
+
+def test_scale_renewables_uses_each_units_ratio(tmp_path):
+    pd.DataFrame({"name": ["w", "s", "t"], "Pmax": [10.0, 20.0, 100.0]}).to_csv(tmp_path / "x1.csv", index=False)
+    pd.DataFrame({"name": ["w", "s", "t"], "Pmax": [25.0, 50.0, 100.0]}).to_csv(tmp_path / "x25.csv", index=False)
+    case = pd.DataFrame({"name": ["w", "s", "t"], "Pmax": [12.0, 20.0, 90.0], "type": ["wind", "solar", "thermal"]})
+    scaled = generate_cases.scale_renewables(case, tmp_path / "x1.csv", tmp_path / "x25.csv")
+    assert scaled["Pmax"].tolist() == [30.0, 50.0, 90.0]
+
+
+def test_load_scale_inverts_chronix2grids_seasonal_factor(tmp_path):
+    day45 = pd.DatetimeIndex(["2012-02-15 00:00"])  # 45 days into the year: the factor's minimum, 4/7
+    assert generate_cases.seasonal_factor(day45).iloc[0] == pytest.approx(4.0 / 7.0)
+    week = tmp_path / "chronics" / "w"
+    week.mkdir(parents=True)
+    pd.DataFrame({"load_a": [4.0, 4.0], "interco_b": [-2.0, -2.0]}).to_csv(week / "load_p.csv.bz2", sep=";", index=False)
+    (week / "start_datetime.info").write_text("2012-02-15 00:00\n")
+    (week / "time_interval.info").write_text("00:05\n")
+    scale = generate_cases.load_scale(tmp_path / "chronics")
+    assert scale["load_a"] == pytest.approx(7.0, rel=1e-6) and scale["interco_b"] == pytest.approx(-3.5, rel=1e-6)
+
+
+VENV = generate_venv.DEFAULT_VENV
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not generate_venv.is_ready(VENV), reason=f"the generator's environment is not built in {VENV}")
+def test_same_command_writes_the_same_bytes(tmp_path):
+    """Generated twice, one week of the committed grid is bit-identical to the committed one (~1 min each)."""
+    for run in ("a", "b"):
+        flags = ["--env", "l2rpn_neurips_2020_track2/x1", "--start", "2012-07-02", "--seed", "10000"]
+        assert run_cli(*flags, "--out", str(tmp_path / run)) == 0
+    digests = {generate_env.file_digest(tmp_path / run / "chronics" / WEEK) for run in ("a", "b")}
+    assert digests == {generate_env.file_digest(WEEK_ENV / "chronics" / WEEK)}
