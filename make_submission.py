@@ -127,77 +127,9 @@ def targets(source: Path, only: str | None) -> list[str]:
 
 
 # ---- verifying from a fresh interpreter -----------------------------------------------------------------------
-# Runs in the child. It must not see this repository: it gets only the unzip folder on PYTHONPATH.
-CHILD = r"""
-import json, sys, warnings
-from pathlib import Path
-warnings.filterwarnings("ignore")
-unzip, n_steps, names = Path(sys.argv[1]).resolve(), int(sys.argv[2]), sys.argv[3:]
-import submission
-from submission import make_agent
-where = Path(submission.__file__).resolve()
-if unzip not in where.parents:
-    sys.exit(f"imported submission from {where}, not from the unzipped folder {unzip}")
-import grid2op
-from grid2op.Action import BaseAction
-from grid2op.Agent import BaseAgent
-from lightsim2grid import LightSimBackend
-
-def check(name):
-    base, _, mix = name.partition("/")
-    made = grid2op.make(base, test=True, backend=LightSimBackend())
-    env = made[mix] if mix else made  # keep `made` alive: a multi-mix env closes its mixes when collected
-    agent = make_agent(env, str(unzip / "submission"))
-    if not isinstance(agent, BaseAgent):
-        raise TypeError(f"make_agent returned {type(agent).__name__}, not a grid2op BaseAgent")
-    obs, reward, done = env.reset(), 0.0, False
-    for step in range(n_steps):
-        act = agent.act(obs, reward, done)
-        if not isinstance(act, BaseAction):
-            raise TypeError(f"step {step}: act() returned {type(act).__name__}, not a grid2op action")
-        ambiguous, why = act.is_ambiguous()
-        if ambiguous:
-            raise ValueError(f"step {step}: act() returned an ambiguous action: {why}")
-        obs, reward, done, info = env.step(act)
-        if info["is_illegal"]:
-            raise ValueError(f"step {step}: act() returned an illegal action: {act}")
-        if done:
-            obs, reward, done = env.reset(), 0.0, False
-    searched = search_once(env, agent, obs)
-    fallbacks, errors = getattr(agent, "n_fallbacks", 0), getattr(agent, "n_exceptions", 0)
-    if fallbacks or errors:
-        trace = getattr(agent, "first_traceback", None) or ""
-        raise RuntimeError(f"the agent fell back {fallbacks} times and caught {errors} exceptions:\n{trace}")
-    return {"env": name, "agent": type(agent).__name__, "steps": n_steps, "searched": searched}
-
-# Fast-forward with do-nothing to the first step a line reaches rho 0.95 and let the agent act there:
-# a quiet grid never makes the agent search, and a broken search must show here, not on Codalab.
-def search_once(env, agent, obs, max_steps=1000):
-    searches = getattr(agent, "n_searches", None)
-    for _ in range(max_steps):
-        if obs.rho.max() >= 0.95:
-            act = agent.act(obs, 0.0, False)
-            _, _, _, info = env.step(act)
-            if info["is_illegal"] or act.is_ambiguous()[0]:
-                raise ValueError(f"act() returned an illegal or ambiguous action at a critical state: {act}")
-            if searches is not None and agent.n_searches == searches:
-                raise RuntimeError(f"the agent did not search at a critical state (max rho {obs.rho.max():.3f})")
-            return "yes"
-        obs, _, done, _ = env.step(env.action_space({}))
-        if done:
-            break
-    return "no critical state"
-
-results, failed = [], False
-for name in names:
-    try:
-        results.append({"ok": True, **check(name)})
-    except Exception as exc:
-        results.append({"ok": False, "env": name, "error": f"{type(exc).__name__}: {exc}"})
-        failed = True
-print("VERIFY-RESULT " + json.dumps({"submission": str(where.parent), "results": results}))
-sys.exit(1 if failed else 0)
-"""
+#: the program the child runs: a module of this repository run as a script, so that it never imports this repository
+#: (``-P``: no script folder on ``sys.path``; PYTHONPATH holds only the unzip folder)
+VERIFIER = REPO / "verify_submission.py"
 
 
 def child_environment(unzip_dir: Path) -> dict[str, str]:
@@ -216,7 +148,7 @@ def verify(zip_path: Path, env_names: list[str], n_steps: int = 5, timeout_s: fl
         with zipfile.ZipFile(zip_path) as zf:
             zf.extractall(unzip)
         # -P: no script/cwd entry on sys.path; -E is not used because PYTHONPATH must reach the child.
-        cmd = [sys.executable, "-P", "-c", CHILD, unzip, str(n_steps), *env_names]
+        cmd = [sys.executable, "-P", str(VERIFIER), unzip, str(n_steps), *env_names]
         try:
             proc = subprocess.run(
                 cmd, cwd=cwd, env=child_environment(Path(unzip)), capture_output=True, text=True, timeout=timeout_s

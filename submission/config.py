@@ -7,6 +7,7 @@ in :data:`SCHEMA` is an error listing the valid ones (a misspelled key would oth
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -132,3 +133,22 @@ def validate_config(config: Any, path: Path | str) -> dict:
     if problems:
         raise ModelError(f"{path}: " + "; ".join(problems))
     return merged
+
+
+def reference(shipped: dict[str, dict]) -> str:
+    """The config reference as a Markdown table: every key of :data:`SCHEMA`, its default, what it accepts, what
+    it does and the value each shipped model folder sets (``shipped``: folder name -> its config.json as written;
+    ``·``: the default applies). README.md holds this table (``scripts/config_reference.py`` writes it there)."""
+
+    def show(value: Any) -> str:
+        return "null" if value is None else json.dumps(value) if not isinstance(value, list) else f"{len(value)} items"
+
+    names = list(shipped)
+    head = ["key", "default", "accepts", "what it does", *(f"`{n}`" for n in names)]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, key in SCHEMA.items():
+        accepts = key.check(object()) or ""
+        cells = [f"`{name}`", f"`{show(key.default)}`", accepts, key.doc]
+        cells += [f"`{show(shipped[n][name])}`" if name in shipped[n] else "·" for n in names]
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)

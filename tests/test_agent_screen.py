@@ -142,7 +142,9 @@ def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet
     assert labels[0.0].startswith("table:") and agent.step_records[-1]["kind"] == "table"
     chosen = [label for label, _ in found].index(labels[0.0])
     assert losses[1 + chosen] < losses[0]
-    assert losses[1 + chosen] <= np.sort(losses[1:])[agent.settings.n_confirm - 1]  # among the lowest-loss rows confirmed
+    assert (
+        losses[1 + chosen] <= np.sort(losses[1:])[agent.settings.n_confirm - 1]
+    )  # among the lowest-loss rows confirmed
 
 
 def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
