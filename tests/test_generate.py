@@ -92,7 +92,9 @@ def test_cli_refuses_bad_env_and_seed(tmp_path, capsys, flags, message):
 
 def test_cli_refuses_a_bad_date(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
-        run_cli("--env", "l2rpn_neurips_2020_track1", "--start", "2012-02-30", "--seed", "10000", "--out", str(tmp_path))
+        run_cli(
+            "--env", "l2rpn_neurips_2020_track1", "--start", "2012-02-30", "--seed", "10000", "--out", str(tmp_path)
+        )
     assert exit_.value.code == 2 and "bad date '2012-02-30'" in capsys.readouterr().err
 
 
@@ -133,8 +135,8 @@ def test_week_seeds_are_a_pure_function_of_seed_date_and_scenario():
 
 def test_draw_maintenance_follows_probability_cap_hours_and_weekdays():
     times = pd.date_range("2012-07-06", periods=3 * 288, freq="5min")  # Friday, Saturday, Sunday
-    meta = {"line_to_maintenance": ["a", "b"], "maintenance_starting_hour": 9, "maintenance_ending_hour": 17,
-            "daily_proba_per_month_maintenance": [1.0] * 12, "max_daily_number_per_month_maintenance": [1] * 12}  # fmt: skip
+    meta = {"line_to_maintenance": ["a", "b"], "maintenance_starting_hour": 9, "maintenance_ending_hour": 17}
+    meta |= {"daily_proba_per_month_maintenance": [1.0] * 12, "max_daily_number_per_month_maintenance": [1] * 12}
     plan = generate_env.draw_maintenance(["a", "b", "c"], meta, times, seed=3)
     assert plan["c"].sum() == 0 and plan[["a", "b"]].sum(axis=1).max() == 1  # the cap: one line a day
     assert plan[["a", "b"]].to_numpy().sum() == 8 * 12  # Friday 9:00-17:00 only: 96 steps
@@ -153,13 +155,16 @@ def test_scale_renewables_uses_each_units_ratio(tmp_path):
 
 
 def test_load_scale_inverts_chronix2grids_seasonal_factor(tmp_path):
-    day45 = pd.DatetimeIndex(["2012-02-15 00:00"])  # 45 days into the year: the factor's minimum, 4/7
-    assert generate_cases.seasonal_factor(day45).iloc[0] == pytest.approx(4.0 / 7.0)
+    peak, trough = pd.DatetimeIndex(["2011-02-15 00:00"]), pd.DatetimeIndex(["2011-08-16 12:00"])  # days 45, 227.5
+    assert generate_cases.seasonal_factor(peak).iloc[0] == pytest.approx(1.0)
+    assert generate_cases.seasonal_factor(trough).iloc[0] == pytest.approx(4.0 / 7.0)
     week = tmp_path / "chronics" / "w"
     week.mkdir(parents=True)
-    pd.DataFrame({"load_a": [4.0, 4.0], "interco_b": [-2.0, -2.0]}).to_csv(week / "load_p.csv.bz2", sep=";", index=False)
-    (week / "start_datetime.info").write_text("2012-02-15 00:00\n")
-    (week / "time_interval.info").write_text("00:05\n")
+    pd.DataFrame({"load_a": [4.0, 4.0], "interco_b": [-2.0, -2.0]}).to_csv(
+        week / "load_p.csv.bz2", sep=";", index=False
+    )
+    (week / "start_datetime.info").write_text("2011-08-16 12:00\n")
+    (week / "time_interval.info").write_text("00:00\n")  # both rows at the trough
     scale = generate_cases.load_scale(tmp_path / "chronics")
     assert scale["load_a"] == pytest.approx(7.0, rel=1e-6) and scale["interco_b"] == pytest.approx(-3.5, rel=1e-6)
 

@@ -1,0 +1,192 @@
+"""New weeks for training and validation with RTE's generator, chronix2grid, as grid2op env folders (issue 24).
+
+    python -m training.generate --env l2rpn_neurips_2020_track2/x1 --start 2012-01-02 --weeks 4 --scenarios 1 \\
+        --seed 10000 --out runs/generated/x1_train
+
+writes ``--out`` as an env folder that ``grid2op.make(PATH)``, ``evaluate.py --env PATH`` and every training
+command take by path: the bundled env's config, grid and layout, one ``chronics/<start>_<scenario>/`` per week
+(2016 five-minute steps, forecasts included, maintenance drawn from the track-2 meta), and ``MANIFEST.json`` (the
+grid, dates, seeds, versions, each week's file digest and the commands that wrote the folder). chronix2grid runs
+in its own pinned environment (``training/generate_venv.py``; built on first use), never in this one. Weeks
+already in the folder are kept, so an interrupted run resumes; a week is a pure function of (grid, seed, start
+date, scenario), so the same command writes the same bytes. Seeds follow training/scenarios.py (>= 10000).
+The grids and how their generator inputs are built: training/generate_cases.py. Results: docs/scenarios.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from training import generate_env as folder
+from training.generate_cases import GRIDS, Grid, UnknownGridError, build_inputs, bundled_folder, grid_of
+from training.generate_venv import (
+    DEFAULT_VENV,
+    GeneratorError,
+    ensure_venv,
+    find_solver,
+    package_input,
+    requirements_hash,
+    run_week,
+    versions,
+)
+from training.scenarios import check_training_seed
+
+META_SOURCE = ("l2rpn_neurips_2020_track2", "x1")  # the maintenance meta every grid draws from (track 1: its lines)
+
+
+class UsageError(ValueError):
+    """A bad command line (the message says which flag and why)."""
+
+
+def parse_date(text: str) -> dt.date:
+    try:
+        return dt.date.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad date {text!r}: use YYYY-MM-DD, e.g. 2012-01-02") from None
+
+
+def positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text}: must be at least 1")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m training.generate", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawTextHelpFormatter)  # fmt: skip
+    add = parser.add_argument
+    add("--env", required=True, help=f"the grid, NAME[/MIX]: {', '.join(GRIDS)} (track2 alone means x1)")
+    add("--start", required=True, type=parse_date, help="start date of the first week, YYYY-MM-DD (00:00)")
+    add("--weeks", type=positive, default=1, help="consecutive weeks from --start, 7 days apart (default 1)")
+    add("--scenarios", type=positive, default=1, help="independent scenarios per week (default 1)")
+    add("--seed", type=int, required=True, help="generator seed, >= 10000 (each week's seeds derive from it, the\n"
+        "start date and the scenario; use disjoint seeds for training and validation)")  # fmt: skip
+    add("--out", type=Path, required=True, help="the env folder to write (created; weeks already there are kept)")
+    add("--generator-venv", type=Path, default=DEFAULT_VENV,
+        help=f"the generator's own environment, built there on first use (default {DEFAULT_VENV})")  # fmt: skip
+    add("--json", action="store_true", help="print the summary as JSON on stdout instead of a table")
+    return parser
+
+
+def validate(args: argparse.Namespace) -> Grid:
+    """The grid named by --env, after checking the flags and the existing folder agree with it."""
+    args.out = args.out.expanduser().resolve()  # chronix2grid runs in another folder: absolute paths only
+    try:
+        grid = grid_of(args.env)
+        check_training_seed(args.seed)
+    except (UnknownGridError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    old = folder.read_manifest(args.out)
+    if old and (old.get("grid"), old.get("generator_seed")) != (grid.name, args.seed):
+        raise UsageError(f"{args.out} holds weeks of {old.get('grid')} with seed {old.get('generator_seed')}: "
+                         f"a folder holds one grid and one seed; pick another --out")  # fmt: skip
+    if args.out.exists() and not old and any(args.out.iterdir()):
+        raise UsageError(f"{args.out} exists, is not empty and has no {folder.MANIFEST}: not a generated env folder")
+    return grid
+
+
+def planned(args: argparse.Namespace) -> list[tuple[dt.date, int]]:
+    return [(args.start + dt.timedelta(days=7 * w), k) for w in range(args.weeks) for k in range(args.scenarios)]
+
+
+def maintenance_meta(lines: list[str]) -> dict:
+    """The track-2 maintenance meta, restricted to the lines of this grid."""
+    meta = json.loads((bundled_folder(*META_SOURCE) / folder.ENV_FILES[4]).read_text())
+    return {**meta, "line_to_maintenance": [n for n in meta["line_to_maintenance"] if n in lines]}
+
+
+def line_names(grid: Grid) -> list[str]:
+    from training.scenarios import make_env, mixes
+
+    env = make_env(grid.dataset, test=True)
+    try:
+        return [str(n) for n in mixes(env)[grid.mix].name_line]
+    finally:
+        env.close()
+
+
+def prepare(args: argparse.Namespace, grid: Grid, manifest: dict) -> tuple[Path, Path, dict, list[str]]:
+    """The generator venv, its case inputs, the maintenance meta and the grid's lines, ready for new weeks."""
+    venv = ensure_venv(args.generator_venv, log=lambda m: print(m, file=sys.stderr))
+    find_solver(venv)
+    folder.init_folder(args.out, bundled_folder(grid.dataset, grid.mix))
+    lines = line_names(grid)
+    meta = maintenance_meta(lines)
+    (args.out / folder.ENV_FILES[4]).write_text(json.dumps(meta, indent=1) + "\n")
+    work = args.out / ".work"
+    inputs = build_inputs(grid, package_input(venv), work / "input")
+    manifest.setdefault("generator", versions(venv))
+    manifest.setdefault("requirements_sha256", requirements_hash())
+    folder.write_manifest(args.out, manifest)  # from here on the folder is one of ours, even if a week fails
+    return venv, inputs, meta, lines
+
+
+def generate(args: argparse.Namespace, grid: Grid) -> list[dict]:
+    """Every planned week that the folder lacks, one chronix2grid run each; the rows of the summary."""
+    manifest = folder.read_manifest(args.out) or {"grid": grid.name, "generator_seed": args.seed, "weeks": {}}
+    manifest.setdefault("commands", []).append(shlex.join(["python", "-m", "training.generate", *sys.argv[1:]]))
+    todo = [(d, k) for d, k in planned(args) if not folder.is_complete(args.out / "chronics" / folder.week_name(d, k))]
+    rows, ready = [], None
+    for start, k in tqdm(planned(args), desc=f"weeks of {grid.name}", unit="week", file=sys.stderr):
+        name = folder.week_name(start, k)
+        dest = args.out / "chronics" / name
+        began = time.monotonic()
+        if (start, k) in todo:
+            ready = ready or prepare(args, grid, manifest)
+            venv, inputs, meta, lines = ready
+            sigma = float(json.loads((inputs / "generation" / grid.case / "params.json").read_text())["planned_std"])
+            seeds = folder.week_seeds(args.seed, start, k)
+            run = args.out / ".work" / name
+            shutil.rmtree(run, ignore_errors=True)
+            run.mkdir(parents=True)
+            scenario = run_week(
+                venv, inputs, grid.case, start.isoformat(), seeds, run / "out", run / "chronix2grid.log"
+            )
+            folder.write_week(scenario, dest, lines, meta, seeds, sigma)
+            shutil.rmtree(run)
+            manifest["weeks"][name] = {"start": start.isoformat(), "scenario": k, "seeds": seeds,
+                                       "sha256": folder.file_digest(dest)}  # fmt: skip
+            folder.write_manifest(args.out, manifest)
+        status = "new" if (start, k) in todo else "kept"
+        rows.append({"week": name, "status": status, "seconds": round(time.monotonic() - began, 1)})
+    folder.write_manifest(args.out, manifest)
+    shutil.rmtree(args.out / ".work", ignore_errors=True)
+    return rows
+
+
+def summary(rows: list[dict], grid: Grid, out: Path) -> str:
+    new = sum(r["status"] == "new" for r in rows)
+    lines = [f"{'week':<16} {'status':<6} {'seconds':>8}"]
+    lines += [f"{r['week']:<16} {r['status']:<6} {r['seconds']:>8.1f}" for r in rows]
+    lines.append(f"{grid.name}: {new} week(s) generated, {len(rows) - new} kept, in {out}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        grid = validate(args)
+        rows = generate(args, grid)
+    except (UsageError, GeneratorError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(
+        json.dumps({"grid": grid.name, "out": str(args.out), "weeks": rows})
+        if args.json
+        else summary(rows, grid, args.out)
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
