@@ -67,7 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     add = parser.add_argument
     add("--env", required=True, help=f"the grid, NAME[/MIX]: {', '.join(GRIDS)} (track2 alone means x1)")
     add("--start", required=True, type=parse_date, help="start date of the first week, YYYY-MM-DD (00:00)")
-    add("--weeks", type=positive, default=1, help="consecutive weeks from --start, 7 days apart (default 1)")
+    add("--weeks", type=positive, default=1, help="how many weeks, the first from --start (default 1)")
+    add("--every", type=positive, default=7, help="days from one week's start to the next (default 7: consecutive\n"
+        "weeks; e.g. 18 spreads 20 weeks over a year)")  # fmt: skip
     add("--scenarios", type=positive, default=1, help="independent scenarios per week (default 1)")
     add("--seed", type=int, required=True, help="generator seed, >= 10000 (each week's seeds derive from it, the\n"
         "start date and the scenario; use disjoint seeds for training and validation)")  # fmt: skip
@@ -96,7 +98,9 @@ def validate(args: argparse.Namespace) -> Grid:
 
 
 def planned(args: argparse.Namespace) -> list[tuple[dt.date, int]]:
-    return [(args.start + dt.timedelta(days=7 * w), k) for w in range(args.weeks) for k in range(args.scenarios)]
+    return [
+        (args.start + dt.timedelta(days=args.every * w), k) for w in range(args.weeks) for k in range(args.scenarios)
+    ]
 
 
 def maintenance_meta(lines: list[str]) -> dict:

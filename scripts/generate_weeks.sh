@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Generated weeks for every grid (issue 24; docs/scenarios.md): 50 training and 20 validation weeks per grid, as env
+# folders under data/weeks/ (git-ignored: ~1 MB a week). One chronix2grid run at a time (~20-40 s a week here);
+# re-running resumes (weeks already written are kept) and writes the same bytes for the same seeds.
+#   training:   generator seed 10000, 50 consecutive weeks from Monday 2012-01-02 (to 2012-12-16)
+#   validation: generator seed 20000, 20 weeks spread over the year, one every 18 days from Thursday 2012-01-05
+# Usage: bash scripts/generate_weeks.sh [train|validation|all] [GRID ...]   (default: all, every grid)
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+
+what=${1:-all}
+shift || true
+grids=("$@")
+[ ${#grids[@]} -gt 0 ] || grids=(l2rpn_neurips_2020_track2/x1 l2rpn_neurips_2020_track2/x2.5 l2rpn_neurips_2020_track1)
+python=${PYTHON:-.venv/bin/python}
+
+folder() {  # data/weeks/<grid with / as _>_<set>
+  echo "data/weeks/${1//\//_}_$2"
+}
+
+for grid in "${grids[@]}"; do
+  if [ "$what" = validation ] || [ "$what" = all ]; then
+    "$python" -m training.generate --env "$grid" --seed 20000 --start 2012-01-05 --weeks 20 --every 18 \
+      --out "$(folder "$grid" validation)"
+  fi
+done
+for grid in "${grids[@]}"; do
+  if [ "$what" = train ] || [ "$what" = all ]; then
+    "$python" -m training.generate --env "$grid" --seed 10000 --start 2012-01-02 --weeks 50 \
+      --out "$(folder "$grid" train)"
+  fi
+done
