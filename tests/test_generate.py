@@ -1,8 +1,8 @@
 """training.generate: the generated env folder grid2op makes, the CLI's errors, resume, and the pure pieces.
 
-The fast tests use the committed generated week (data/generated/track2_x1_week, made by the command in its
-MANIFEST.json) and never need the generator's own environment; the one test that runs chronix2grid is slow and
-skipped where that environment has not been built.
+The fast tests use the committed generated weeks (data/generated/: one of track 2 x1, one of track 1, each made
+by the command in its MANIFEST.json) and never need the generator's own environment; the one test that runs
+chronix2grid is slow, and skipped where that environment has not been built.
 """
 
 from __future__ import annotations
@@ -16,20 +16,26 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from training import generate, generate_cases, generate_env, generate_venv
+from training import generate, generate_cases, generate_cut, generate_env, generate_venv
 from training.scenarios import make_env, mixes
 
 ROOT = Path(__file__).resolve().parents[1]
 WEEK_ENV = ROOT / "data" / "generated" / "track2_x1_week"
+COMMITTED = {  # grid -> (committed env folder, bundled dataset, mix)
+    "l2rpn_neurips_2020_track2/x1": (WEEK_ENV, "l2rpn_neurips_2020_track2", "x1"),
+    "l2rpn_neurips_2020_track1": (ROOT / "data" / "generated" / "track1_week", "l2rpn_neurips_2020_track1", None),
+}
 WEEK = "2012-07-02_00"
 STEPS = 7 * 288 - 2  # chronix2grid writes 2015 rows for a week; grid2op plays rows - 1 steps
 
 
-@pytest.fixture(scope="module")
-def week_env():
-    env = make_env(str(WEEK_ENV))
-    yield env
+@pytest.fixture(scope="module", params=list(COMMITTED))
+def committed(request):
+    path, dataset, mix = COMMITTED[request.param]
+    env, bundled = make_env(str(path)), make_env(dataset, test=True)
+    yield request.param, path, env, mixes(bundled)[mix]
     env.close()
+    bundled.close()
 
 
 def bundled_x1():
@@ -37,35 +43,37 @@ def bundled_x1():
     return env, mixes(env)["x1"]
 
 
-def test_committed_week_is_an_env_grid2op_makes(week_env):
-    multi, x1 = bundled_x1()
-    try:
-        assert list(week_env.name_load) == list(x1.name_load)
-        assert list(week_env.name_gen) == list(x1.name_gen)
-        assert list(week_env.name_line) == list(x1.name_line)
-    finally:
-        multi.close()
-    assert week_env.chronics_handler.available_chronics()[0].endswith(WEEK)
-    assert week_env.chronics_handler.max_timestep() == STEPS
-    obs = week_env.reset()
+def test_committed_week_is_an_env_grid2op_makes(committed):
+    _, _, env, bundled = committed
+    for key in ("name_load", "name_gen", "name_line"):
+        assert list(getattr(env, key)) == list(getattr(bundled, key))
+    assert env.chronics_handler.available_chronics()[0].endswith(WEEK)
+    assert env.chronics_handler.max_timestep() == STEPS
+    env.seed(0)
+    obs = env.reset()
     assert (obs.year, obs.month, obs.day, obs.hour_of_day) == (2012, 7, 2, 0)
-    forecast, *_ = obs.simulate(week_env.action_space(), time_step=1)
+    forecast, *_ = obs.simulate(env.action_space(), time_step=1)
     assert np.all(np.isfinite(forecast.load_p)) and not np.allclose(forecast.load_p, obs.load_p)
-    assert 0.0 < obs.prod_p[week_env.gen_renewable].sum() < obs.prod_p.sum()
+    assert 0.0 < obs.prod_p[env.gen_renewable].sum() < obs.prod_p.sum()
+    # the injections balance up to the losses (a few percent), intercos included on track 1
+    assert 0.0 < obs.prod_p.sum() - obs.load_p.sum() < 0.05 * obs.load_p.sum()
+    assert obs.rho.max() < 1.0
 
 
-def test_committed_week_files_are_the_manifests():
-    manifest = json.loads((WEEK_ENV / generate_env.MANIFEST).read_text())
-    assert manifest["grid"] == "l2rpn_neurips_2020_track2/x1" and manifest["generator"]["chronix2grid"] == "1.2.0.post1"
+def test_committed_week_files_are_the_manifests(committed):
+    grid, path, _, _ = committed
+    manifest = json.loads((path / generate_env.MANIFEST).read_text())
+    assert manifest["grid"] == grid and manifest["generator"]["chronix2grid"] == "1.2.0.post1"
     assert set(manifest["weeks"]) == {WEEK}
-    assert generate_env.file_digest(WEEK_ENV / "chronics" / WEEK) == manifest["weeks"][WEEK]["sha256"]
+    assert generate_env.file_digest(path / "chronics" / WEEK) == manifest["weeks"][WEEK]["sha256"]
     assert manifest["weeks"][WEEK]["seeds"] == generate_env.week_seeds(10000, dt.date(2012, 7, 2), 0)
 
 
-def test_committed_week_maintenance_is_drawn_within_the_meta(week_env):
-    plan = pd.read_csv(WEEK_ENV / "chronics" / WEEK / generate_env.MAINTENANCE, sep=";")
-    meta = json.loads((WEEK_ENV / "maintenance_meta.json").read_text())
-    assert list(plan.columns) == list(week_env.name_line)
+def test_committed_week_maintenance_is_drawn_within_the_meta(committed):
+    _, path, env, _ = committed
+    plan = pd.read_csv(path / "chronics" / WEEK / generate_env.MAINTENANCE, sep=";")
+    meta = json.loads((path / "maintenance_meta.json").read_text())
+    assert list(plan.columns) == list(env.name_line)
     out = plan.columns[plan.sum() > 0]
     assert set(out) <= set(meta["line_to_maintenance"])
     times = pd.date_range("2012-07-02", periods=len(plan), freq="5min")
@@ -154,19 +162,30 @@ def test_scale_renewables_uses_each_units_ratio(tmp_path):
     assert scaled["Pmax"].tolist() == [30.0, 50.0, 90.0]
 
 
-def test_load_scale_inverts_chronix2grids_seasonal_factor(tmp_path):
-    peak, trough = pd.DatetimeIndex(["2011-02-15 00:00"]), pd.DatetimeIndex(["2011-08-16 12:00"])  # days 45, 227.5
-    assert generate_cases.seasonal_factor(peak).iloc[0] == pytest.approx(1.0)
-    assert generate_cases.seasonal_factor(trough).iloc[0] == pytest.approx(4.0 / 7.0)
-    week = tmp_path / "chronics" / "w"
-    week.mkdir(parents=True)
-    pd.DataFrame({"load_a": [4.0, 4.0], "interco_b": [-2.0, -2.0]}).to_csv(
-        week / "load_p.csv.bz2", sep=";", index=False
-    )
-    (week / "start_datetime.info").write_text("2011-08-16 12:00\n")
-    (week / "time_interval.info").write_text("00:00\n")  # both rows at the trough
-    scale = generate_cases.load_scale(tmp_path / "chronics")
-    assert scale["load_a"] == pytest.approx(7.0, rel=1e-6) and scale["interco_b"] == pytest.approx(-3.5, rel=1e-6)
+def test_track1_region_and_its_boundary_lines_in_the_118_bus_grid():
+    track1 = make_env("l2rpn_neurips_2020_track1", test=True)
+    multi, x1 = bundled_x1()
+    try:
+        region = generate_cut.region_of(list(track1.name_line))
+        intercos = [str(n) for n in track1.name_load if str(n).startswith(generate_cut.INTERCO)]
+        lines = generate_cut.boundary_lines(x1, intercos, region)
+    finally:
+        multi.close()
+        track1.close()
+    assert region == set(range(32, 67)) | {68} and len(intercos) == 8
+    for name, (line, at_origin) in lines.items():
+        assert str(x1.name_line[line]).startswith(name[len(generate_cut.INTERCO) :] + "_")
+        inside = x1.line_or_to_subid[line] if at_origin else x1.line_ex_to_subid[line]
+        outside = x1.line_ex_to_subid[line] if at_origin else x1.line_or_to_subid[line]
+        assert inside in region and outside not in region
+
+
+def test_interco_forecast_is_the_next_step_with_noise():
+    values = pd.DataFrame({"a": [1.0, 2.0, 4.0], "b": [-3.0, -5.0, -6.0]})
+    exact = generate_cut.forecast(values, 0.0, np.random.default_rng(0))
+    assert exact.to_numpy().tolist() == [[2.0, -5.0], [4.0, -6.0], [4.0, -6.0]]
+    noisy = generate_cut.forecast(values, 0.01, np.random.default_rng(0))
+    assert np.allclose(noisy, exact, rtol=0.05) and not np.allclose(noisy, exact)
 
 
 VENV = generate_venv.DEFAULT_VENV

@@ -5,7 +5,8 @@
 
 writes ``--out`` as an env folder that ``grid2op.make(PATH)``, ``evaluate.py --env PATH`` and every training
 command take by path: the bundled env's config, grid and layout, one ``chronics/<start>_<scenario>/`` per week
-(2016 five-minute steps, forecasts included, maintenance drawn from the track-2 meta), and ``MANIFEST.json`` (the
+(2015 five-minute rows, forecasts included, maintenance drawn from the track-2 meta; track 1's weeks are cut from
+weeks of the 118-bus grid it is a region of, training/generate_cut.py), and ``MANIFEST.json`` (the
 grid, dates, seeds, versions, each week's file digest and the commands that wrote the folder). chronix2grid runs
 in its own pinned environment (``training/generate_venv.py``; built on first use), never in this one. Weeks
 already in the folder are kept, so an interrupted run resumes; a week is a pure function of (grid, seed, start
@@ -22,12 +23,14 @@ import shlex
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
 from training import generate_env as folder
 from training.generate_cases import GRIDS, Grid, UnknownGridError, build_inputs, bundled_folder, grid_of
+from training.generate_cut import CutError, cut_week
 from training.generate_venv import (
     DEFAULT_VENV,
     GeneratorError,
@@ -109,30 +112,61 @@ def maintenance_meta(lines: list[str]) -> dict:
     return {**meta, "line_to_maintenance": [n for n in meta["line_to_maintenance"] if n in lines]}
 
 
-def line_names(grid: Grid) -> list[str]:
+def grid_names(grid: Grid) -> dict[str, list[str]]:
+    """The grid's load, unit and line names, in its order."""
     from training.scenarios import make_env, mixes
 
     env = make_env(grid.dataset, test=True)
     try:
-        return [str(n) for n in mixes(env)[grid.mix].name_line]
+        one = mixes(env)[grid.mix]
+        return {key: [str(n) for n in getattr(one, f"name_{key}")] for key in ("load", "gen", "line")}
     finally:
         env.close()
 
 
-def prepare(args: argparse.Namespace, grid: Grid, manifest: dict) -> tuple[Path, Path, dict, list[str]]:
-    """The generator venv, its case inputs, the maintenance meta and the grid's lines, ready for new weeks."""
+@dataclass
+class Ready:
+    """What new weeks need, made once per run: the generator venv, its case inputs, the maintenance meta, the grid's
+    names, the forecast noise, and for a cut grid (track 1) the 118-bus env folder its power flows run in."""
+
+    venv: Path
+    inputs: Path
+    meta: dict
+    names: dict[str, list[str]]
+    sigma: float
+    full_env: Path | None
+
+
+def prepare(args: argparse.Namespace, grid: Grid, manifest: dict) -> Ready:
     venv = ensure_venv(args.generator_venv, log=lambda m: print(m, file=sys.stderr))
     find_solver(venv)
     folder.init_folder(args.out, bundled_folder(grid.dataset, grid.mix))
-    lines = line_names(grid)
-    meta = maintenance_meta(lines)
+    names = grid_names(grid)
+    meta = maintenance_meta(names["line"])
     (args.out / folder.ENV_FILES[4]).write_text(json.dumps(meta, indent=1) + "\n")
     work = args.out / ".work"
     inputs = build_inputs(grid, package_input(venv), work / "input")
+    sigma = float(json.loads((inputs / "generation" / grid.case / "params.json").read_text())["planned_std"])
+    full_env = None
+    if grid.cut:
+        full_env = work / "full_env"
+        folder.init_folder(full_env, bundled_folder(*META_SOURCE))
     manifest.setdefault("generator", versions(venv))
     manifest.setdefault("requirements_sha256", requirements_hash())
     folder.write_manifest(args.out, manifest)  # from here on the folder is one of ours, even if a week fails
-    return venv, inputs, meta, lines
+    return Ready(venv, inputs, meta, names, sigma, full_env)
+
+
+def make_week(ready: Ready, grid: Grid, start: dt.date, seeds: dict, run: Path, dest: Path) -> None:
+    """One week: chronix2grid in ``run``, cut to the region for track 1, written to ``dest``."""
+    shutil.rmtree(run, ignore_errors=True)
+    run.mkdir(parents=True)
+    log = run / "chronix2grid.log"
+    scenario = run_week(ready.venv, ready.inputs, grid.case, start.isoformat(), seeds, run / "out", log)
+    if ready.full_env is not None:
+        scenario = cut_week(scenario, run / "cut", ready.names, ready.full_env, ready.sigma, seeds["forecast"])
+    folder.write_week(scenario, dest, ready.names["line"], ready.meta, seeds, ready.sigma)
+    shutil.rmtree(run)
 
 
 def generate(args: argparse.Namespace, grid: Grid) -> list[dict]:
@@ -147,17 +181,8 @@ def generate(args: argparse.Namespace, grid: Grid) -> list[dict]:
         began = time.monotonic()
         if (start, k) in todo:
             ready = ready or prepare(args, grid, manifest)
-            venv, inputs, meta, lines = ready
-            sigma = float(json.loads((inputs / "generation" / grid.case / "params.json").read_text())["planned_std"])
             seeds = folder.week_seeds(args.seed, start, k)
-            run = args.out / ".work" / name
-            shutil.rmtree(run, ignore_errors=True)
-            run.mkdir(parents=True)
-            scenario = run_week(
-                venv, inputs, grid.case, start.isoformat(), seeds, run / "out", run / "chronix2grid.log"
-            )
-            folder.write_week(scenario, dest, lines, meta, seeds, sigma)
-            shutil.rmtree(run)
+            make_week(ready, grid, start, seeds, args.out / ".work" / name, dest)
             manifest["weeks"][name] = {"start": start.isoformat(), "scenario": k, "seeds": seeds,
                                        "sha256": folder.file_digest(dest)}  # fmt: skip
             folder.write_manifest(args.out, manifest)
@@ -181,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         grid = validate(args)
         rows = generate(args, grid)
-    except (UsageError, GeneratorError) as exc:
+    except (UsageError, GeneratorError, CutError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(
