@@ -6,7 +6,8 @@ needs action, reconnections and the policy's top-K of the action table, the rest
 enough, generation shifts on top of the best topology) → the scorer (the screen, config ``"screen"``, or nothing:
 every candidate simulated, the paper's search) → ``obs.simulate`` confirms the best (``search.confirm``, the one
 picker) → the minimum risk (``submission/risk.py``) if it beats do-nothing → fallback. Every simulation of a step
-draws on one budget (``max_simulate_per_step``, ``max_ms_per_step`` and the environment's own simulate limits).
+draws on one budget: work (``max_simulate_per_step``, ``max_rows_per_step``, the environment's own simulate limits)
+and, as the outer safety net, time (``max_ms_per_step``).
 
 It never raises during an episode, and never fails silently either: an exception inside ``act()`` is logged with
 its traceback (the first of each episode in full), counted in ``n_exceptions``, and the step falls back to the
@@ -26,6 +27,7 @@ import numpy as np
 from grid2op.Agent import BaseAgent
 
 from .actions import ActionTable
+from .lookahead import Horizon, Threat
 from .pipeline import Pipeline, Settings
 from .policy import MLPPolicy, TableOrderPolicy
 from .scorer import NullScorer, ScreenScorer
@@ -58,6 +60,7 @@ class SASAgent(BaseAgent):
             None means no limit.
         screen: a :class:`submission.screen.Screen` over ``table`` when config ``"screen"`` is on and
             lightsim2grid is usable; None: the scorer models nothing and every candidate is simulated.
+        threat: the environment's opponent (``lookahead.Threat.from_env``), weighed by the look-ahead.
     """
 
     def __init__(
@@ -68,15 +71,21 @@ class SASAgent(BaseAgent):
         config: dict,
         simulate_limits: tuple[int | None, int | None] = (None, None),
         screen: Any = None,
+        threat: Threat | None = None,
     ) -> None:
         super().__init__(action_space)
         self.table, self.policy, self.screen = table, policy, screen
         self.settings = Settings.from_config(config, len(table))
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
         caps = [c for c in (config["max_simulate_per_step"], per_step) if c is not None]
-        self.evaluate = Evaluator(Budget(min(caps) if caps else None, float(config["max_ms_per_step"])))
+        budget = Budget(min(caps) if caps else None, float(config["max_ms_per_step"]))
+        budget.max_rows = config["max_rows_per_step"]
+        self.evaluate = Evaluator(budget)
         scorer = NullScorer() if screen is None else ScreenScorer(screen)
-        self.pipeline = Pipeline(action_space, table, policy, self.settings, scorer, self.evaluate)
+        horizon = None
+        if self.settings.lookahead_horizon is not None and screen is not None:
+            horizon = Horizon(self.settings.lookahead_horizon, int(screen.allowed_steps or 0), threat)
+        self.pipeline = Pipeline(action_space, table, policy, self.settings, scorer, self.evaluate, horizon)
         self.do_nothing = action_space({})
         self.rng = np.random.default_rng(0)
         self.reset(None)
@@ -84,7 +93,7 @@ class SASAgent(BaseAgent):
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:
         """Start of an episode: clear the per-episode counters and records."""
-        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = 0
+        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = self.pipeline.n_kept = 0
         self.n_act_exceptions = 0
         self.act_traceback: str | None = None
         ev = self.evaluate
@@ -113,6 +122,7 @@ class SASAgent(BaseAgent):
         self.act_seconds.append(seconds)
         self.step_records.append(self._record(observation, label, after, calls_before, seconds))
         self.n_steps += 1
+        self.pipeline.step_lookahead = None
         return action
 
     # -- the algorithm ------------------------------------------------------------------------------------------
@@ -159,6 +169,7 @@ class SASAgent(BaseAgent):
             "risk_after": None if after is None or not math.isfinite(after) else float(after),
             "act_ms": seconds * 1000.0,
             "budget_spent": bool(self.evaluate.exhausted),
+            "lookahead": self.pipeline.step_lookahead,
         }
 
     # -- per-episode counters -----------------------------------------------------------------------------------

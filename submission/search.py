@@ -39,19 +39,27 @@ def rejected(info: dict) -> bool:
 
 @dataclass
 class Budget:
-    """What one act() may spend: simulate calls and milliseconds (None: no limit of that kind).
+    """What one act() may spend: work (simulate calls, screened rows) and milliseconds (None: no limit of that kind).
 
-    ``calls_left_in_episode`` mirrors grid2op's ``MAX_SIMULATE_PER_EPISODE`` when the environment sets it.
+    The work limits make a step's decisions a function of the observation alone, whatever the machine's speed;
+    the time limit is the outer safety net. ``calls_left_in_episode`` mirrors grid2op's
+    ``MAX_SIMULATE_PER_EPISODE`` when the environment sets it.
     """
 
     max_calls: int | None = None
     max_ms: float | None = None
     calls_left_in_episode: int | None = None
+    max_rows: int | None = None
     calls: int = 0
+    rows: int = 0
     started: float = field(default_factory=time.perf_counter)
 
     def start_step(self) -> None:
-        self.calls, self.started = 0, time.perf_counter()
+        self.calls, self.rows, self.started = 0, 0, time.perf_counter()
+
+    def rows_left(self) -> bool:
+        """True while the screen may power-flow another batch this step."""
+        return self.max_rows is None or self.rows < self.max_rows
 
     def elapsed_ms(self) -> float:
         return (time.perf_counter() - self.started) * 1000.0
@@ -193,14 +201,21 @@ def confirm(
     n_confirm: int,
     first_k: int,
     loss_margin: float = 0.0,
+    values: np.ndarray | None = None,
 ) -> Confirmed:
     """Simulate the ``n_confirm`` best-scored candidates (except those the scorer shows losing to ``baseline`` by
     :data:`SCREEN_SKIP_MARGIN` or more), then the rows the scorer could not model among the first ``first_k``, in
     order; the winner is :func:`submission.risk.pick`'s among those that beat ``baseline`` (None: do-nothing ends
-    the game, any valid candidate may win), the scored losses breaking near-ties within ``loss_margin``."""
+    the game, any valid candidate may win), the scored losses breaking near-ties within ``loss_margin``. With
+    look-ahead ``values`` (higher is better; NaN: unknown, not simulated), the best values are simulated and win
+    first, the risk ranking them within a value."""
     value = scored.risk
-    modelled = np.flatnonzero(np.isfinite(value))
-    order = modelled[np.argsort(value[modelled], kind="stable")][: max(0, n_confirm)]
+    if values is None:
+        modelled = np.flatnonzero(np.isfinite(value))
+        order = modelled[np.argsort(value[modelled], kind="stable")][: max(0, n_confirm)]
+    else:
+        modelled = np.flatnonzero(np.isfinite(value) & np.isfinite(values))
+        order = modelled[np.lexsort((value[modelled], -values[modelled]))][: max(0, n_confirm)]
     if baseline is not None:  # what the scorer already shows losing to the baseline is not simulated
         order = order[value[order] < baseline + SCREEN_SKIP_MARGIN]
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(value[i])]
@@ -214,7 +229,8 @@ def confirm(
         if evaluate.exhausted:
             break
     losses = [float(scored.losses[i]) if np.isfinite(scored.losses[i]) else math.nan for i in tried]
-    won = risk.pick([float(confirmed[i]) for i in tried], losses, baseline, loss_margin)
+    ahead = None if values is None else [float(values[i]) for i in tried]
+    won = risk.pick([float(confirmed[i]) for i in tried], losses, baseline, loss_margin, ahead)
     if won is None:
         return Confirmed(None, confirmed, scored)
     i = tried[won]

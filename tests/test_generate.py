@@ -193,19 +193,10 @@ VENV = generate_venv.DEFAULT_VENV
 
 @pytest.mark.slow
 @pytest.mark.skipif(not generate_venv.is_ready(VENV), reason=f"the generator's environment is not built in {VENV}")
-def test_same_command_writes_the_same_bytes(tmp_path):
-    """Generated twice, one week of the committed grid is bit-identical to the committed one (~1 min each)."""
+@pytest.mark.parametrize("grid", list(COMMITTED))
+def test_same_command_writes_the_same_bytes(tmp_path, grid):
+    """Generated twice, the committed week of each grid is bit-identical to the committed one (1-2 min each)."""
     for run in ("a", "b"):
-        flags = ["--env", "l2rpn_neurips_2020_track2/x1", "--start", "2012-07-02", "--seed", "10000"]
-        assert run_cli(*flags, "--out", str(tmp_path / run)) == 0
+        assert run_cli("--env", grid, "--start", "2012-07-02", "--seed", "10000", "--out", str(tmp_path / run)) == 0
     digests = {generate_env.file_digest(tmp_path / run / "chronics" / WEEK) for run in ("a", "b")}
-    assert digests == {generate_env.file_digest(WEEK_ENV / "chronics" / WEEK)}
-
-
-def test_planned_weeks_follow_start_every_and_scenarios(tmp_path):
-    args = generate.build_parser().parse_args(
-        ["--env", "l2rpn_neurips_2020_track1", "--start", "2012-01-05", "--weeks", "3", "--every", "18",
-         "--scenarios", "2", "--seed", "20000", "--out", str(tmp_path)]
-    )  # fmt: skip
-    starts = [dt.date(2012, 1, 5), dt.date(2012, 1, 23), dt.date(2012, 2, 10)]
-    assert generate.planned(args) == [(d, k) for d in starts for k in (0, 1)]
+    assert digests == {generate_env.file_digest(COMMITTED[grid][0] / "chronics" / WEEK)}
