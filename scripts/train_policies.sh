@@ -3,7 +3,7 @@
 # "configure" and "training"). Needs the tables of scripts/build_tables.sh in submission/models (committed).
 # Track 1 ships the imitation warm start (training.pretrain, bit-identical on rerun), exported through the ES trainer
 # with --iterations 0; its ES runs (the "not shipped" lines) did not beat it on whole validation episodes. Track 2
-# ships ES from its warm start (README, "Training the policy"). ES checkpoints every iteration: after an
+# ships ES from its warm start (docs/training.md, "Training the policy"). ES checkpoints every iteration: after an
 # interruption, rerun the failed train command with --resume.
 # Wall times measured here (2 cores): pre-training 2-6 s each, an export seconds, the track-1 ES run ~10 min, the
 # track-2 one ~72 min with 1 worker (on a slow day of this machine).
@@ -19,13 +19,13 @@ models=submission/models
 # (widen_when_lost, set here until issue 22, is gone: the one pipeline reads widen_rho, set below)
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set redispatch=true \
   --why "evaluate.py --seeds 50000-50009 (validation): no redispatch 69.33, redispatch 73.63, redispatch + widen_when_lost 73.70 (redispatch + emergency_full_table 67.59, + islanding check 70.37, + preventive n1 shifts 53.3-63.8: not kept). Seeds 0-9 with this config: 61.21 -> 61.34, every episode beyond do-nothing"
-# measured on validation seeds (README, "How the screened search was chosen"): the screened search
+# measured on validation seeds (docs/experiments.md, "How the screened search was chosen"): the screened search
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set screen=true --set confirm=3 --set widen_rho=1.0 \
   --why "evaluate.py --seeds 50000-50009 (validation): simulate-only 73.66 (3.76 simulate/step); screened, top-K first then the rest while max rho >= 1, confirm 3: 73.67 (1.03 simulate/step); whole table at once 70.45; attack-weighted risk 66.20; posture 59.92"
-# measured on validation seeds (README, "How the screened search was chosen"): the policy's top-100 first
+# measured on validation seeds (docs/experiments.md, "How the screened search was chosen"): the policy's top-100 first
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set k=100 \
   --why "evaluate.py --seeds 50000-50009 (validation), the previous table: K=100 73.67, K=20 67.57, K=50 67.56, the whole table screened at once 70.45"
-# measured on validation seeds (README, "Generation shifts under a running dispatch"): shifts under a running
+# measured on validation seeds (docs/experiments.md, "Generation shifts under a running dispatch"): shifts under a running
 # dispatch ranked approximately by the screen, the best 5 confirmed
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set shift_confirm=5 \
   --why "evaluate.py --seeds 50000-50029 (validation), one day, the shipped config otherwise: shifts under a running dispatch all simulated 63.14 (1.45 simulate/step); ranked approximately by the screen, shift_confirm 5 65.73 (1.01), 10 65.73 (1.08): 50021 to the end instead of 1.93 at step 213, every other episode within 0.32. Seeds 0-9, one after the other: 61.49 both, 1.95 -> 1.33 simulate/step, act p99 290.8 -> 179.0 ms"
@@ -48,20 +48,20 @@ models=submission/models
 # ---- track 2 ----------------------------------------------------------------------------------------------------
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track2.npz \
   --out runs/pretrain_track2/weights.npz --epochs 200
-# measured on validation seeds (README, "Track 2"): the screened search
+# measured on validation seeds (docs/experiments.md, "Track 2"): the screened search
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set screen=true --set confirm=3 --set loss_margin=0.02 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; the same episodes as seeds 0-9, no opponent): screen + confirm 3 73.85, + loss_margin 0.02 73.99; every episode to 575"
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set 'policy="learned"' --set k=100 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9, which the pre-training and ES also saw): learned K=100 with the screen 73.99, every episode to 575, 0.11 simulate/step (table order K=N: 73.99, 0.24 simulate/step)"
-# measured on validation seeds (README, "Track 2"): keep a topology the search played while it lowers the losses
+# measured on validation seeds (docs/experiments.md, "Track 2"): keep a topology the search played while it lowers the losses
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set revert_loss_margin=-0.1 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): revert_loss_margin null 73.99, 0.5 73.99, 0.0 75.70, -0.1 77.72, -0.2 77.72, -1.0 77.72 (x1 002 79.99); no reverts at all (revert_rho 0) 77.72 (x1 002 79.99). Track 1 (validation 50000-50029): 0.0 60.18 against 61.80 without, -0.2 70.45 against 73.67 on 50000-50009: not set there"
-# measured on validation seeds (README, "Track 2"): on quiet steps, the top-K topology that lowers the losses
+# measured on validation seeds (docs/experiments.md, "Track 2"): on quiet steps, the top-K topology that lowers the losses
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set loss_topology_gain=0.1 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): without 77.72; loss_topology_gain 0.05 80.03, 0.1 80.07 (0.13 simulate/step, act p99 91.8 ms); the whole table instead of the top-K: 0.1 80.21, 0.3 80.16 (573-626 screened rows/step, act p99 ~300 ms); every episode to 575. Track 1 (validation 50000-50009, whole table, with revert_loss_margin -0.1): 63.92 against 73.67: not set there"
 # ES, the shipped agent in the loop, 96-step episodes from random starts: the best validated θ (iteration 15) ships.
 # Validation seeds 50000-50001 (whole episodes; no opponent, so the same episodes as seeds 0-9, which training also
-# plays): warm start 80.04, this run 80.07, the same command with --seed 20000 80.07 (README, "Training the policy").
+# plays): warm start 80.04, this run 80.07, the same command with --seed 20000 80.07 (docs/training.md, "Training the policy").
 # ~72 min with 1 worker here (a pure function of its flags: --workers 2 gives the same θ, faster); it exports into
 # the model folder at its end. This release ran it with --model-dir on a copy and --init given as an absolute path,
 # then exported into the model folder with the same flags and --export (MANIFEST.json records that command).

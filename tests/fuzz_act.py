@@ -11,7 +11,7 @@ calls ``act()`` with a shipped or an eager agent configuration. Checks per case:
 - the agent counted what went wrong: a raising ``simulate`` in ``n_exceptions``, a raising policy in
   ``n_fallbacks``.
 
-    python tests/fuzz_act.py --cases 1000          # prints the figures README.md quotes
+    python tests/fuzz_act.py --cases 1000          # prints the figures docs/failing_loudly.md quotes
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Tampered model folders fail when the agent is built, with a message naming the file, the field and the problem.
 
 Each case copies a model folder, breaks one thing, and checks ``make_agent``'s error. ``TAMPERED`` is also the
-table in README.md ("Fail loudly at load"); ``python tests/test_loader.py`` prints it with today's messages.
+table in docs/failing_loudly.md ("Load-time checks"); ``python tests/test_loader.py`` prints it with today's messages.
 """
 
 import json
@@ -159,7 +159,7 @@ def test_env_simulate_limits_bound_the_budget():
 
 
 def messages(tmp: Path) -> list[tuple[str, str]]:
-    """(case, message) for every tampered case, as README.md shows them."""
+    """(case, message) for every tampered case, as docs/failing_loudly.md shows them."""
     rows = []
     for i, (case, tamper, _) in enumerate(TAMPERED):
         model = learned_model(tmp / str(i))

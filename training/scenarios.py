@@ -1,7 +1,7 @@
 """Making environments for training, table building and validation; the project's seed policy.
 
 Seeds: >= 10000 for training and validation (validation starts at ``VALIDATION_SEED_START``);
-0-99 for evaluation in tests, benchmarks and the README; 100-9999 are reserved for evaluation outside the
+0-99 for evaluation in tests, benchmarks and the docs; 100-9999 are reserved for evaluation outside the
 project and are refused here.
 """
 
