@@ -137,6 +137,12 @@ class Ready:
     full_env: Path | None
 
 
+def main_versions() -> dict[str, str]:
+    import importlib.metadata as metadata
+
+    return {name: metadata.version(name) for name in ("grid2op", "lightsim2grid", "numpy", "pandas")}
+
+
 def prepare(args: argparse.Namespace, grid: Grid, manifest: dict) -> Ready:
     venv = ensure_venv(args.generator_venv, log=lambda m: print(m, file=sys.stderr))
     find_solver(venv)
@@ -153,6 +159,7 @@ def prepare(args: argparse.Namespace, grid: Grid, manifest: dict) -> Ready:
         folder.init_folder(full_env, bundled_folder(*META_SOURCE))
     manifest.setdefault("generator", versions(venv))
     manifest.setdefault("requirements_sha256", requirements_hash())
+    manifest.setdefault("main_env", main_versions())  # the bundled env files and, for track 1, the power flow
     folder.write_manifest(args.out, manifest)  # from here on the folder is one of ours, even if a week fails
     return Ready(venv, inputs, meta, names, sigma, full_env)
 
