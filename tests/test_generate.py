@@ -200,3 +200,27 @@ def test_same_command_writes_the_same_bytes(tmp_path, grid):
         assert run_cli("--env", grid, "--start", "2012-07-02", "--seed", "10000", "--out", str(tmp_path / run)) == 0
     digests = {generate_env.file_digest(tmp_path / run / "chronics" / WEEK) for run in ("a", "b")}
     assert digests == {generate_env.file_digest(COMMITTED[grid][0] / "chronics" / WEEK)}
+
+
+def test_an_infeasible_dispatch_draws_the_week_again(monkeypatch, tmp_path):
+    calls = []
+
+    def make_week(ready, grid, start, seeds, run, dest):
+        calls.append(seeds)
+        if len(calls) < 3:
+            raise generate_venv.DispatchInfeasible("no solution")
+
+    monkeypatch.setattr(generate, "make_week", make_week)
+    monday = dt.date(2012, 5, 7)
+    seeds, redraw = generate.redrawn(None, None, 20000, monday, 0, tmp_path / "run", tmp_path / "week")
+    assert redraw == 2 and seeds == generate_env.week_seeds(20000, monday, 0, 2) == calls[-1]
+    assert calls[0] == generate_env.week_seeds(20000, monday, 0) and len({json.dumps(c) for c in calls}) == 3
+
+
+def test_planned_weeks_follow_start_every_and_scenarios(tmp_path):
+    args = generate.build_parser().parse_args(
+        ["--env", "l2rpn_neurips_2020_track1", "--start", "2012-01-05", "--weeks", "3", "--every", "18",
+         "--scenarios", "2", "--seed", "20000", "--out", str(tmp_path)]
+    )  # fmt: skip
+    starts = [dt.date(2012, 1, 5), dt.date(2012, 1, 23), dt.date(2012, 2, 10)]
+    assert generate.planned(args) == [(d, k) for d in starts for k in (0, 1)]

@@ -33,6 +33,7 @@ from training.generate_cases import GRIDS, Grid, UnknownGridError, build_inputs,
 from training.generate_cut import CutError, cut_week
 from training.generate_venv import (
     DEFAULT_VENV,
+    DispatchInfeasible,
     GeneratorError,
     ensure_venv,
     find_solver,
@@ -43,6 +44,7 @@ from training.generate_venv import (
 )
 from training.scenarios import check_training_seed
 
+REDRAWS = 5  # draws of a week whose dispatch is infeasible, after the first
 META_SOURCE = ("l2rpn_neurips_2020_track2", "x1")  # the maintenance meta every grid draws from (track 1: its lines)
 
 
@@ -176,6 +178,19 @@ def make_week(ready: Ready, grid: Grid, start: dt.date, seeds: dict, run: Path, 
     shutil.rmtree(run)
 
 
+def redrawn(ready: Ready, grid: Grid, seed: int, start: dt.date, k: int, run: Path, dest: Path) -> tuple[dict, int]:
+    """Make the week, drawing its seeds again (up to ``REDRAWS`` times) while the dispatch has no solution; the
+    seeds used and the redraw index (0: the first draw)."""
+    for redraw in range(REDRAWS + 1):
+        seeds = folder.week_seeds(seed, start, k, redraw)
+        try:
+            make_week(ready, grid, start, seeds, run, dest)
+            return seeds, redraw
+        except DispatchInfeasible as exc:
+            print(f"{exc}: drawing the week again ({redraw + 1} of {REDRAWS})", file=sys.stderr)
+    raise GeneratorError(f"no feasible dispatch for the week from {start} in {REDRAWS + 1} draws")
+
+
 def generate(args: argparse.Namespace, grid: Grid) -> list[dict]:
     """Every planned week that the folder lacks, one chronix2grid run each; the rows of the summary."""
     manifest = folder.read_manifest(args.out) or {"grid": grid.name, "generator_seed": args.seed, "weeks": {}}
@@ -188,9 +203,8 @@ def generate(args: argparse.Namespace, grid: Grid) -> list[dict]:
         began = time.monotonic()
         if (start, k) in todo:
             ready = ready or prepare(args, grid, manifest)
-            seeds = folder.week_seeds(args.seed, start, k)
-            make_week(ready, grid, start, seeds, args.out / ".work" / name, dest)
-            manifest["weeks"][name] = {"start": start.isoformat(), "scenario": k, "seeds": seeds,
+            seeds, redraw = redrawn(ready, grid, args.seed, start, k, args.out / ".work" / name, dest)
+            manifest["weeks"][name] = {"start": start.isoformat(), "scenario": k, "seeds": seeds, "redraw": redraw,
                                        "sha256": folder.file_digest(dest)}  # fmt: skip
             folder.write_manifest(args.out, manifest)
         status = "new" if (start, k) in todo else "kept"

@@ -32,10 +32,12 @@ def week_name(start: dt.date, scenario: int) -> str:
     return f"{start.isoformat()}_{scenario:02d}"
 
 
-def week_seeds(seed: int, start: dt.date, scenario: int) -> dict[str, int]:
-    """The four seeds of one week: a pure function of (generator seed, start date, scenario), so that a week stays
-    the same whatever range of weeks it is generated in."""
-    state = np.random.SeedSequence([int(seed), start.toordinal(), int(scenario)]).generate_state(len(SEEDS))
+def week_seeds(seed: int, start: dt.date, scenario: int, redraw: int = 0) -> dict[str, int]:
+    """The seeds of one week: a pure function of (generator seed, start date, scenario), so that a week stays the
+    same whatever range of weeks it is generated in; ``redraw`` > 0 draws the week again where chronix2grid's
+    dispatch had no solution for the first draw."""
+    entropy = [int(seed), start.toordinal(), int(scenario)] + ([int(redraw)] if redraw else [])
+    state = np.random.SeedSequence(entropy).generate_state(len(SEEDS))
     return dict(zip(SEEDS, (int(v) % (2**31 - 1) for v in state), strict=True))
 
 

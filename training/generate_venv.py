@@ -13,7 +13,6 @@ import hashlib
 import os
 import shutil
 import subprocess
-import sys
 import venv
 from pathlib import Path
 
@@ -26,6 +25,14 @@ PACKAGE_INPUT = ("getting_started", "example", "input")  # inside the chronix2gr
 
 class GeneratorError(RuntimeError):
     """The generator's environment cannot be built or run (the message says what to do)."""
+
+
+class DispatchInfeasible(GeneratorError):
+    """chronix2grid's economic dispatch found no solution for a week's loads and renewables (its ramps cannot follow
+    them: seen on the x2.5 mix in May); another draw of the week's seeds usually has one."""
+
+
+INFEASIBLE = "OPF failed to find an optimal solution"  # what chronix2grid's dispatch prints before it gives up
 
 
 def requirements_hash(requirements: Path = REQUIREMENTS) -> str:
@@ -112,10 +119,9 @@ def run_week(root: Path, inputs: Path, case: str, start: str, seeds: dict[str, i
         done = subprocess.run(cmd, stdout=handle, stderr=subprocess.STDOUT, env=env, cwd=str(out.parent))
     scenario = out / "generation" / case / start / "Scenario_0"
     if done.returncode != 0 or not (scenario / "prod_p.csv.bz2").is_file():
-        tail = Path(log).read_text()[-2000:] if Path(log).is_file() else ""
+        text = Path(log).read_text() if Path(log).is_file() else ""
+        tail = text[-2000:]
+        if INFEASIBLE in text:
+            raise DispatchInfeasible(f"chronix2grid's dispatch is infeasible on {case} from {start} (log {log})")
         raise GeneratorError(f"chronix2grid failed on {case} from {start} (exit {done.returncode}; log {log}):\n{tail}")
     return scenario
-
-
-def python_version() -> str:
-    return sys.version.split()[0]
