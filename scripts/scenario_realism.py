@@ -102,6 +102,7 @@ def summarize(rows: list[dict], scores: dict[str, float] | None = None) -> dict:
     out["do_nothing_complete"] = int(sum(r["do_nothing_steps"] >= r["steps"] for r in rows))
     if scores:
         out["agent_score"] = float(np.mean(list(scores.values())))
+        out["agent_weeks"] = len(scores)
     return out
 
 
@@ -137,7 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--grid", required=True, help="the grid (training.generate's --env)")
     parser.add_argument("--generated", type=Path, required=True, help="a training.generate env folder")
-    parser.add_argument("--scores", type=Path, help="evaluate.py --json output on --generated (the agent's score)")
+    parser.add_argument(
+        "--scores",
+        type=Path,
+        nargs="+",
+        help="evaluate.py --json files of --generated's weeks\n"
+        "(scripts/evaluate_weeks.sh writes one a week): the agent's score, on the weeks they cover",
+    )
     parser.add_argument("--plot", type=Path, help="write the figure here (png)")
     parser.add_argument("--json", type=Path, help="write every week's figures and the summaries here")
     args = parser.parse_args(argv)
@@ -147,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     generated = figures(args.generated, args.generated / "chronics")
     scores = None
     if args.scores:
-        scores = {e["scenario"]: e["score"] for e in json.loads(args.scores.read_text())["episodes"]}
+        episodes = [e for path in args.scores for e in json.loads(path.read_text())["episodes"]]
+        scores = {e["scenario"]: e["score"] for e in episodes}
     months = {pd.Timestamp(r["start"]).month for r in bundled}
     same = [r for r in generated if pd.Timestamp(r["start"]).month in months]
     report = {"grid": grid.name, "bundled": summarize(bundled), "generated": summarize(generated, scores),
@@ -176,7 +184,7 @@ def table(report: dict) -> str:
     lines = [head + " do-nothing survival | do-nothing complete | agent score |", "|" + "---|" * 11]
     for source in [k for k in report if k.startswith(("bundled", "generated"))]:
         s = report[source]
-        score = f"{s['agent_score']:.2f}" if "agent_score" in s else "-"
+        score = f"{s['agent_score']:.2f} ({s['agent_weeks']} weeks)" if "agent_score" in s else "-"
         lines.append(f"| {source} | {s['weeks']} | {s['steps']} | {spread(s, 'load_mean')} | {spread(s, 'load_peak')} "
                      f"| {spread(s, 'renewable_share', 100, '.1f')} % | {spread(s, 'ramp_use', 100, '.1f')} % | "
                      f"{spread(s, 'ramp_at_90', 100, '.2f')} % | {100 * s['do_nothing_survival']:.1f} % | "

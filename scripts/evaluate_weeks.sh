@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The shipped agent against do-nothing on each week of a generated env folder, one evaluate.py run per week (issue 24;
+# docs/scenarios.md). Week i (in the folder's sorted order) is played with env and agent seed SEED_START + i, as a
+# whole-folder run `evaluate.py --env FOLDER --seeds SEED_START-...` would play it; one run per week writes each
+# week's JSON as soon as it is scored, and a rerun skips the weeks already scored.
+# Usage: bash scripts/evaluate_weeks.sh FOLDER SEED_START OUT_DIR [WEEK_INDEX ...]   (default: every week)
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+folder=${1:?generated env folder}; seed_start=${2:?first seed}; out=${3:?output folder}; shift 3
+python=${PYTHON:-.venv/bin/python}
+mapfile -t weeks < <(ls "$folder/chronics" | grep -v '^\.' | sort)
+indices=("$@")
+[ ${#indices[@]} -gt 0 ] || indices=("${!weeks[@]}")
+mkdir -p "$out"
+for i in "${indices[@]}"; do
+  week=${weeks[$i]}
+  [ -f "$out/$week.json" ] && continue
+  one="$out/envs/$week"  # the folder's files with this one week (hard links: no copy of the data)
+  rm -rf "$one" && mkdir -p "$one/chronics"
+  find "$folder" -maxdepth 1 -type f -exec ln {} "$one/" \;
+  cp -al "$folder/chronics/$week" "$one/chronics/$week"
+  "$python" evaluate.py --env "$one" --seeds $((seed_start + i)) --json "$out/$week.json.tmp" > "$out/$week.log" 2>&1
+  mv "$out/$week.json.tmp" "$out/$week.json"
+  rm -rf "$one"
+done
