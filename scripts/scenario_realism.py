@@ -6,9 +6,10 @@
 
 For the bundled env's weeks and for every week of the generated folder: the total load by hour of day (mean and
 peak), the renewable share of the energy produced, the redispatchable units' ramp use (the mean of |dP| over the
-unit's max ramp, and the share of steps at >= 90 % of it), and how long do-nothing lasts (a grid2op episode on
-LightSimBackend, env seed 0). ``--scores`` adds the shipped agent's score from an ``evaluate.py --json`` file of
-the same folder. Reads the chronics files directly (the figures are of the data, not of an agent).
+unit's max ramp, and the share of steps at >= 90 % of it), and how long do-nothing lasts. ``--scores`` takes
+scripts/evaluate_weeks.sh's JSON files of the generated folder: the generated weeks are then those scored, with the
+agent's score and do-nothing's steps from them; without it, and for the bundled weeks, do-nothing is played here
+(LightSimBackend, env seeds 0-4, the mean). The load, renewable and ramp figures read the chronics files.
 """
 
 from __future__ import annotations
@@ -57,35 +58,40 @@ def week_figures(week: Path, units: pd.DataFrame) -> dict:
             "ramp_at_90": float((use.to_numpy() >= 0.9).mean())}  # fmt: skip
 
 
-def do_nothing_steps(env_folder: Path, names: list[str]) -> dict[str, int]:
-    """Steps do-nothing lasts on each named chronics folder of ``env_folder``."""
+def do_nothing_steps(env_folder: Path, names: list[str], seeds: range) -> dict[str, float]:
+    """Mean steps do-nothing lasts on each named chronics folder of ``env_folder`` over env ``seeds`` (the seed
+    draws track 1's line attacks)."""
     from training.scenarios import make_env
 
-    steps = {}
+    steps: dict[str, list[int]] = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = make_env(str(env_folder))
-        for path in env.chronics_handler.available_chronics():
-            name = Path(path).name
-            if name not in names:
-                continue
-            env.set_id(path)
-            env.seed(0)  # the same opponent draws (track 1) on every week and every run
-            env.reset()
-            done, n = False, 0
-            while not done:
-                _, _, done, _ = env.step(env.action_space())
-                n += 1
-            steps[name] = n
+        for path in (p for p in env.chronics_handler.available_chronics() if Path(p).name in names):
+            for seed in seeds:
+                env.set_id(path)
+                env.seed(seed)
+                env.reset()
+                done, n = False, 0
+                while not done:
+                    _, _, done, _ = env.step(env.action_space())
+                    n += 1
+                steps.setdefault(Path(path).name, []).append(n)
         env.close()
-    return steps
+    return {name: float(np.mean(v)) for name, v in steps.items()}
 
 
-def figures(env_folder: Path, chronics: Path) -> list[dict]:
+def figures(env_folder: Path, chronics: Path, episodes: dict[str, dict] | None = None) -> list[dict]:
+    """Every week's figures; do-nothing from ``episodes`` (evaluate.py's records, by week) where given, else
+    played here on env seeds 0-4."""
     units = pd.read_csv(env_folder / "prods_charac.csv")
     weeks = sorted(p for p in chronics.iterdir() if (p / "load_p.csv.bz2").is_file())
     rows = [week_figures(w, units) for w in weeks]
-    survived = do_nothing_steps(env_folder, [w.name for w in weeks])
+    if episodes is None:
+        survived = do_nothing_steps(env_folder, [w.name for w in weeks], range(5))
+    else:
+        survived = {name: e["do_nothing_steps"] for name, e in episodes.items()}
+        rows = [r for r in rows if r["week"] in survived]
     for row in rows:
         row["do_nothing_steps"] = survived[row["week"]]
     return rows
@@ -151,11 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     grid = grid_of(args.grid)
     bundled_env = bundled_folder(grid.dataset, grid.mix)
     bundled = figures(bundled_env, bundled_env / "chronics")
-    generated = figures(args.generated, args.generated / "chronics")
-    scores = None
+    episodes = None
     if args.scores:
-        episodes = [e for path in args.scores for e in json.loads(path.read_text())["episodes"]]
-        scores = {e["scenario"]: e["score"] for e in episodes}
+        episodes = {e["scenario"]: e for path in args.scores for e in json.loads(path.read_text())["episodes"]}
+    generated = figures(args.generated, args.generated / "chronics", episodes)
+    scores = episodes and {name: e["score"] for name, e in episodes.items()}
     months = {pd.Timestamp(r["start"]).month for r in bundled}
     same = [r for r in generated if pd.Timestamp(r["start"]).month in months]
     report = {"grid": grid.name, "bundled": summarize(bundled), "generated": summarize(generated, scores),
