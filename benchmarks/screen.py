@@ -34,9 +34,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from submission.actions import ActionTable  # noqa: E402
+from submission.risk import max_rho  # noqa: E402
 from submission.rules import table_candidates  # noqa: E402
 from submission.screen import Screen  # noqa: E402
-from submission.search import risk  # noqa: E402
 from training.scenarios import make_env, mixes  # noqa: E402
 
 SOURCES = {
@@ -81,7 +81,7 @@ def simulated(obs: Any, action: Any) -> float | None:
         return None
     if done or info.get("is_illegal") or info.get("is_ambiguous") or info.get("exception"):
         return None
-    value = risk(sim_obs)
+    value = max_rho(sim_obs.rho)
     return value if math.isfinite(value) else None
 
 

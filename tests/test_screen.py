@@ -13,8 +13,8 @@ import pytest
 
 from submission import screen as screen_module
 from submission.actions import ActionTable
-from submission.screen import Screen, row_risk
-from submission.search import risk
+from submission.risk import max_rho
+from submission.screen import Screen
 from tests.helpers import MODELS, env
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -40,7 +40,7 @@ def simulated(obs, action):
     sim_obs, _, done, info = obs.simulate(action)
     if info["is_illegal"] or info["is_ambiguous"]:
         return None
-    return math.inf if done else risk(sim_obs)
+    return math.inf if done else max_rho(sim_obs.rho)
 
 
 def assert_matches(obs, result, actions, tol=1e-5):
@@ -63,14 +63,6 @@ def stepped(e, seed, actions):
         obs, _, done, _ = e.step(e.action_space() if a is None else a)
         assert not done
     return obs
-
-
-def test_row_risk_is_search_risk_per_row():
-    rho = np.array([[0.5, 0.9], [np.nan, 0.1], [0.2, np.inf]])
-    assert np.array_equal(row_risk(rho), [0.9, np.inf, np.inf])
-    for line in rho:
-        assert row_risk(line[None])[0] == risk(SimpleNamespace(rho=line))
-    assert row_risk(np.zeros((2, 0))).tolist() == [np.inf, np.inf]
 
 
 def test_case14_table_matches_simulate_on_two_states(case14):

@@ -39,7 +39,8 @@ from tqdm import tqdm
 from submission.features import DEFAULT_ATTRIBUTES, extract
 from submission.loader import load_agent
 from submission.rules import reconnections
-from submission.search import Evaluator, search, simulated_risk
+from submission.scorer import Candidate, Scored
+from submission.search import Evaluator, confirm, simulated_risk
 from training.manifest import command_line
 from training.scenarios import check_training_seed, make_env, mixes
 from training.table_folder import (
@@ -170,7 +171,8 @@ def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
 
 def greedy_reconnection(obs: Any, action_space: Any, critical_rho: float) -> Any:
     """The greedy collector's move outside critical states: the best safe line reconnection, or do-nothing."""
-    found = search(obs, reconnections(obs, action_space, 0), Evaluator(), baseline_risk=critical_rho)
+    lines = [Candidate(label, action) for label, action in reconnections(obs, action_space, 0)]
+    found = confirm(obs, lines, Scored.unknown(len(lines)), Evaluator(), critical_rho, 0, len(lines)).best
     return found.action if found else action_space({})
 
 
