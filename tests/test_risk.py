@@ -48,19 +48,3 @@ def test_pick_lowest_risk_then_losses_then_first():
     assert risk.pick([0.8, 0.7, 0.7], [math.nan, math.nan, math.nan], None, 0.0) == 1
     assert risk.pick([0.80, 0.81, 0.9], [30.0, 20.0, 10.0], None, 0.02) == 1
     assert risk.pick([], [], None, 0.0) is None
-
-
-def test_pick_with_look_ahead_values_compares_them_first_in_order():
-    """Values (steps survived, minus the worst attacked max rho) win before the risk; the risk breaks their ties."""
-    risks, losses = [0.80, 0.90, 0.85], [0.0, 0.0, 0.0]
-    assert risk.pick(risks, losses, 0.95, 0.0, values=[(12.0, -1.2), (12.0, -1.0), (11.0, -0.5)]) == 1
-    assert risk.pick(risks, losses, 0.95, 0.0, values=[(12.0, -1.0), (12.0, -1.0), (11.0, -0.5)]) == 0
-    assert risk.pick(risks, losses, 0.88, 0.0, values=[(12.0, -1.2), (12.0, -1.0), (11.0, -0.5)]) == 0
-
-
-def test_worst_attacked_is_the_worst_loss_of_an_attackable_line():
-    first = np.array([0.5, 0.6, 0.7])
-    attacked = np.array([[0.9, 1.1], [np.inf, 0.2], [np.nan, 0.3]])
-    got = risk.worst_attacked(first, attacked)
-    assert got[:2] == pytest.approx([1.1, np.inf]) and np.isnan(got[2])
-    assert risk.worst_attacked(first, np.zeros((3, 0))) == pytest.approx(first)

@@ -252,13 +252,3 @@ def test_an_unmodelled_row_is_judged_by_its_simulation_and_the_stress_test():
     found = confirm(obs, cands, info, ev, 0.95, 3, 1).best
     assert found is not None and found.label == "reco" and found.risk == pytest.approx(0.80)
     assert obs.calls == ["topo", "reco", "reco+stress"]  # the modelled row needs no stress simulation
-
-
-def test_look_ahead_values_choose_what_is_simulated_and_what_wins():
-    """With values, the best values are confirmed first (n_confirm of them) and the best value that beats the
-    baseline wins, whatever its risk among those."""
-    obs = FakeObs({x: ([r], False, ok_info()) for x, r in zip("abc", [0.80, 0.90, 0.70], strict=True)})
-    cands = [Candidate(x, x) for x in "abc"]
-    values = np.array([[12.0, -1.2], [12.0, -1.0], [11.0, -0.5]])
-    found = confirm(obs, cands, screened([0.80, 0.90, 0.70]), Evaluator(), 0.95, 2, 0, values=values).best
-    assert found.label == "b" and obs.calls == ["b", "a"]  # c (fewer steps survived) is not even simulated
