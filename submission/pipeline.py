@@ -41,7 +41,6 @@ class Settings:
     lookahead_horizon: int | None
     lookahead_k: int
     lookahead_rho: float
-    lookahead_margin: float
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -54,7 +53,6 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("lookahead_horizon", int), int(config["lookahead_k"]), float(config["lookahead_rho"]),
-            float(config["lookahead_margin"]),
         )  # fmt: skip
 
 
@@ -175,18 +173,16 @@ class Pipeline:
         return self._confirm(step, table, s.revert_rho, keep=keep).best
 
     def _prepare(self, step: Step) -> SearchResult | None:
-        """The look-ahead on a quiet step with every line in: the revert or top-``lookahead_k`` table topology whose
-        look-ahead value beats do-nothing's (more steps survived in the horizon, or as many with the worst loading
-        after a likely attack lower by ``lookahead_margin``), if the grid stays below the threshold."""
+        """The look-ahead on a quiet step: when do-nothing would not survive the horizon (a likely attack splits
+        the grid, or leaves overloads that cascade), the revert or top-``lookahead_k`` table topology of the best
+        look-ahead value, if that beats do-nothing's and the grid stays below the threshold."""
         s, dn, obs = self.settings, [Candidate("do-nothing", self.do_nothing)], step.obs
-        if not np.all(np.asarray(obs.line_status, dtype=bool)):
-            return None
         # a search that found nothing better holds while the topology does, for the horizon at most
         held = (np.asarray(obs.topo_vect).tobytes(), np.asarray(obs.line_status).tobytes())
         if self._held[0] == held and 0 <= int(obs.current_step) - self._held[1] < self.horizon.steps:
             return None
         before = self._values(step, dn)
-        if before is None or np.isnan(before[0]).any():  # an attack that ends the game makes the worst inf
+        if before is None or not np.isfinite(before[0]) or before[0] >= self.horizon.steps - 1e-9:
             return None
         reverts = [Candidate(label, action) for label, action in rules.reverts(step.obs, self.space)]
         table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.lookahead_k))
@@ -194,14 +190,12 @@ class Pipeline:
         values = self._values(step, candidates) if candidates else None
         if values is None:
             return None
-        (steps, worst), (steps_dn, worst_dn) = values.T, before[0]
-        safer = (steps >= steps_dn - 1e-9) & (worst <= worst_dn - s.lookahead_margin)
-        better = np.flatnonzero(~np.isnan(values).any(axis=1) & ((steps > steps_dn + 1e-9) | safer))
+        better = np.flatnonzero(np.isfinite(values) & (values > before[0] + 1e-9))
         if better.size == 0:
             self._held = (held, int(obs.current_step))
         if better.size == 0 or self.evaluate.exhausted:
             return None
-        candidates, values = [candidates[i] for i in better], values[better] * np.array([1.0, -1.0])
+        candidates, values = [candidates[i] for i in better], values[better]
         scored = self._score(step.obs, candidates, step.due, step.next_dispatch)
         found = confirm(
             step.obs, candidates, scored, self.evaluate, s.rho_threshold, s.n_confirm, 0, s.loss_margin, values
@@ -210,8 +204,8 @@ class Pipeline:
         return found
 
     def _values(self, step: Step, candidates: list[Candidate], approximate: bool = False) -> np.ndarray | None:
-        """Each candidate's look-ahead value, a row (expected steps survived in the horizon, the worst max rho
-        after a likely attack; NaN: not modelled), or None when the scorer cannot look ahead."""
+        """Each candidate's look-ahead value (expected steps survived in the horizon; NaN: not modelled), or None
+        when the scorer cannot look ahead."""
         if not self.evaluate.budget.rows_left():
             self.evaluate.exhausted = True
             return None
@@ -224,10 +218,9 @@ class Pipeline:
         (first, settled, first_attacked, settled_attacked), rows = found
         self._count(rows)
         h = self.horizon
-        steps = risk.expected_survival(
+        return risk.expected_survival(
             first, settled, first_attacked, settled_attacked, odds, h.attack_chance(), h.steps, h.allowed
         )
-        return np.stack([steps, risk.worst_attacked(first, first_attacked)], axis=1)
 
     def _no_harm(self, step: Step, found: SearchResult | None) -> SearchResult | None:
         """Do no harm: ``found`` is played only when its look-ahead value is at least do-nothing's (or cannot be
@@ -236,7 +229,7 @@ class Pipeline:
             return found
         pair = [Candidate("do-nothing", self.do_nothing), Candidate(found.label, found.action)]
         values = self._values(step, pair, approximate=True)
-        if values is None or not np.all(np.isfinite(values[:, 0])) or values[1, 0] >= values[0, 0] - 1e-9:
+        if values is None or not np.all(np.isfinite(values)) or values[1] >= values[0] - 1e-9:
             return found
         self.n_kept += 1
         self.step_lookahead = "kept"

@@ -88,25 +88,15 @@ def expected_survival(
     return value
 
 
-def worst_attacked(first: np.ndarray, first_attacked: np.ndarray) -> np.ndarray:
-    """Per candidate, the worst max rho at t+1 after losing one of the attackable lines (candidates x lines; inf:
-    game over; NaN: not modelled); without lines, its own."""
-    attacked = np.asarray(first_attacked, dtype=np.float64)
-    if attacked.shape[1] == 0:
-        return np.asarray(first, dtype=np.float64)
-    return np.where(np.isnan(attacked).any(axis=1), np.nan, attacked.max(axis=1))
-
-
 def pick(
     risks: list[float],
     losses: list[float],
     baseline: float | None,
     loss_margin: float,
-    values: list | None = None,
+    values: list[float] | None = None,
 ) -> int | None:
     """The index of the winner among confirmed candidates: only those beating ``baseline`` (None: any) compete;
-    with look-ahead ``values`` (numbers or tuples compared in order, higher is better), only those of the best
-    value; among them, within
+    with look-ahead ``values`` (higher is better), only those of the best value; among them, within
     ``loss_margin`` of the lowest risk, the lowest losses (NaN: unknown, last), then the lowest risk, then the
     first. None when none beats the baseline."""
     alive = [i for i, r in enumerate(risks) if baseline is None or r < baseline]

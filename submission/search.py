@@ -207,17 +207,15 @@ def confirm(
     :data:`SCREEN_SKIP_MARGIN` or more), then the rows the scorer could not model among the first ``first_k``, in
     order; the winner is :func:`submission.risk.pick`'s among those that beat ``baseline`` (None: do-nothing ends
     the game, any valid candidate may win), the scored losses breaking near-ties within ``loss_margin``. With
-    look-ahead ``values`` (per candidate one value or a row of them, compared in order, higher is better; NaN:
-    unknown, not simulated), the best values are simulated and win first, the risk ranking them within a value."""
+    look-ahead ``values`` (higher is better; NaN: unknown, not simulated), the best values are simulated and win
+    first, the risk ranking them within a value."""
     value = scored.risk
     if values is None:
         modelled = np.flatnonzero(np.isfinite(value))
         order = modelled[np.argsort(value[modelled], kind="stable")][: max(0, n_confirm)]
     else:
-        values = np.asarray(values, dtype=np.float64).reshape(len(candidates), -1)
-        modelled = np.flatnonzero(np.isfinite(value) & ~np.isnan(values).any(axis=1))
-        keys = [value[modelled]] + [-values[modelled, j] for j in reversed(range(values.shape[1]))]
-        order = modelled[np.lexsort(keys)][: max(0, n_confirm)]
+        modelled = np.flatnonzero(np.isfinite(value) & np.isfinite(values))
+        order = modelled[np.lexsort((value[modelled], -values[modelled]))][: max(0, n_confirm)]
     if baseline is not None:  # what the scorer already shows losing to the baseline is not simulated
         order = order[value[order] < baseline + SCREEN_SKIP_MARGIN]
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(value[i])]
@@ -231,7 +229,7 @@ def confirm(
         if evaluate.exhausted:
             break
     losses = [float(scored.losses[i]) if np.isfinite(scored.losses[i]) else math.nan for i in tried]
-    ahead = None if values is None else [tuple(values[i]) for i in tried]
+    ahead = None if values is None else [float(values[i]) for i in tried]
     won = risk.pick([float(confirmed[i]) for i in tried], losses, baseline, loss_margin, ahead)
     if won is None:
         return Confirmed(None, confirmed, scored)
