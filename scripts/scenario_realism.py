@@ -91,9 +91,8 @@ def figures(env_folder: Path, chronics: Path, episodes: dict[str, dict] | None =
         survived = do_nothing_steps(env_folder, [w.name for w in weeks], range(5))
     else:
         survived = {name: e["do_nothing_steps"] for name, e in episodes.items()}
-        rows = [r for r in rows if r["week"] in survived]
     for row in rows:
-        row["do_nothing_steps"] = survived[row["week"]]
+        row["do_nothing_steps"] = survived.get(row["week"])  # None: a week not scored
     return rows
 
 
@@ -104,8 +103,10 @@ def summarize(rows: list[dict], scores: dict[str, float] | None = None) -> dict:
         out[key] = [float(values.mean()), float(values.min()), float(values.max())]
     out["hour_mean"] = np.mean([r["hour_mean"] for r in rows], axis=0).round(1).tolist()
     out["hour_peak"] = np.max([r["hour_peak"] for r in rows], axis=0).round(1).tolist()
-    out["do_nothing_survival"] = float(np.mean([r["do_nothing_steps"] / r["steps"] for r in rows]))
-    out["do_nothing_complete"] = int(sum(r["do_nothing_steps"] >= r["steps"] for r in rows))
+    played = [r for r in rows if r["do_nothing_steps"] is not None]
+    out["do_nothing_weeks"] = len(played)
+    out["do_nothing_survival"] = float(np.mean([r["do_nothing_steps"] / r["steps"] for r in played] or [np.nan]))
+    out["do_nothing_complete"] = float(np.mean([r["do_nothing_steps"] >= r["steps"] for r in played] or [np.nan]))
     if scores:
         out["agent_score"] = float(np.mean(list(scores.values())))
         out["agent_weeks"] = len(scores)
@@ -123,9 +124,11 @@ def plot(grid: str, bundled: list[dict], generated: list[dict], path: Path) -> N
     gen_mean = np.array([r["hour_mean"] for r in generated])
     axes[0].fill_between(hours, gen_mean.min(axis=0), gen_mean.max(axis=0), alpha=0.25, label="generated: range")
     axes[0].plot(hours, gen_mean.mean(axis=0), label=f"generated: mean of {len(generated)} weeks")
+    axes[0].plot(hours, np.max([r["hour_peak"] for r in generated], axis=0), "C0:", label="generated: peak")
     for r in bundled:
-        axes[0].plot(hours, r["hour_mean"], "k--", lw=1, label=f"bundled {r['week']}")
-    axes[0].set(xlabel="hour of day", ylabel="total load, MW (mean over the week)", title="load by hour of day")
+        axes[0].plot(hours, r["hour_mean"], "k--", lw=1, label=f"bundled {r['week']}: mean")
+    axes[0].plot(hours, np.max([r["hour_peak"] for r in bundled], axis=0), "k:", lw=1, label="bundled: peak")
+    axes[0].set(xlabel="hour of day", ylabel="total load, MW", title="load by hour of day (mean over a week, peak)")
     axes[0].legend(fontsize=7)
     month = [pd.Timestamp(r["start"]).dayofyear for r in generated]
     for ax, key, label in ((axes[1], "renewable_share", "renewable share of energy"),
@@ -167,9 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     report = {"grid": grid.name, "bundled": summarize(bundled), "generated": summarize(generated, scores),
               "weeks": {"bundled": bundled, "generated": generated}}  # fmt: skip
     if same:  # the load follows the season: the like-for-like comparison is on the bundled weeks' months
-        report[f"generated, months {sorted(months)}"] = summarize(
-            same, scores and {r["week"]: scores[r["week"]] for r in same}
-        )
+        same_scores = scores and {r["week"]: scores[r["week"]] for r in same if r["week"] in scores}
+        report[f"generated, months {sorted(months)}"] = summarize(same, same_scores)
     if args.plot:
         plot(grid.name, bundled, generated, args.plot)
     if args.json:
@@ -191,10 +193,14 @@ def table(report: dict) -> str:
     for source in [k for k in report if k.startswith(("bundled", "generated"))]:
         s = report[source]
         score = f"{s['agent_score']:.2f} ({s['agent_weeks']} weeks)" if "agent_score" in s else "-"
+        survival, complete = "-", "-"
+        if s["do_nothing_weeks"]:
+            survival = f"{100 * s['do_nothing_survival']:.1f} %"
+            complete = f"{100 * s['do_nothing_complete']:.0f} % of {s['do_nothing_weeks']}"
         lines.append(f"| {source} | {s['weeks']} | {s['steps']} | {spread(s, 'load_mean')} | {spread(s, 'load_peak')} "
                      f"| {spread(s, 'renewable_share', 100, '.1f')} % | {spread(s, 'ramp_use', 100, '.1f')} % | "
-                     f"{spread(s, 'ramp_at_90', 100, '.2f')} % | {100 * s['do_nothing_survival']:.1f} % | "
-                     f"{s['do_nothing_complete']}/{s['weeks']} | {score} |")  # fmt: skip
+                     f"{spread(s, 'ramp_at_90', 100, '.2f')} % | {survival} | "
+                     f"{complete} | {score} |")  # fmt: skip
     return "\n".join(lines)
 
 
