@@ -74,7 +74,7 @@ class SASAgent(BaseAgent):
         threat: Threat | None = None,
     ) -> None:
         super().__init__(action_space)
-        self.table, self.policy, self.screen = table, policy, screen
+        self.table, self.screen = table, screen
         self.settings = Settings.from_config(config, len(table))
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
         caps = [c for c in (config["max_simulate_per_step"], per_step) if c is not None]
@@ -89,6 +89,15 @@ class SASAgent(BaseAgent):
         self.do_nothing = action_space({})
         self.rng = np.random.default_rng(0)
         self.reset(None)
+
+    @property
+    def policy(self) -> TableOrderPolicy | MLPPolicy:
+        """The policy that ranks the table (the pipeline's: ES rollouts replace it with θ's)."""
+        return self.pipeline.policy
+
+    @policy.setter
+    def policy(self, policy: TableOrderPolicy | MLPPolicy) -> None:
+        self.pipeline.policy = policy
 
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:

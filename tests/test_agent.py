@@ -228,3 +228,21 @@ def test_redispatch_when_do_nothing_and_every_topology_fail():
     obs.simulate = fake_simulate(lambda action: 1.2 if shifted(action) else None)
     action = agent.act(obs, 0.0)
     assert agent.last_label.startswith("do-nothing+shift:") and shifted(action)
+
+
+def test_a_policy_set_on_the_agent_is_the_one_that_ranks():
+    """ES rollouts replace the agent's policy with θ's: the pipeline must rank with that one."""
+    e = env(CASE14)
+    agent = eager_agent(e, k=1)
+
+    class Last:
+        def scores(self, obs):
+            return np.arange(len(agent.table), dtype=np.float64)  # the last row ranks first
+
+    agent.policy = Last()
+    assert agent.pipeline.policy is agent.policy
+    ranked, real = [], agent.pipeline._table_candidates
+    agent.pipeline._table_candidates = lambda obs, ranking: ranked.append(int(ranking[0])) or real(obs, ranking)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    agent.act(obs, 0.0)
+    assert ranked == [len(agent.table) - 1]  # the risk step ranked the table with the policy set on the agent
