@@ -243,16 +243,14 @@ class Pipeline:
         only when do-nothing ends the game); then generation shifts on top of the best."""
         obs, s, lost = step.obs, self.settings, step.do_nothing is None
         ranking = top_k(self.policy.scores(obs), len(self.table))
-        top = set(int(i) for i in ranking[: s.k])
-        first, rest = self._reconnections(obs), []
-        for candidate in self._table_candidates(obs, ranking):
-            (first if candidate.row in top else rest).append(candidate)
-        n_top = len(first)
-        if s.widen_rho is not None and s.widen_rho <= 0:  # the whole table at once
-            first, rest = first + rest, []
+        first = self._reconnections(obs) + self._table_candidates(obs, ranking[: s.k])
+        n_top, at_once = len(first), s.widen_rho is not None and s.widen_rho <= 0
+        if at_once:  # the whole table at once
+            first += self._table_candidates(obs, ranking[s.k :])
         found = self._confirm(step, first, step.do_nothing, first_k=n_top).best
-        if rest and s.widen_rho is not None and (found is None or found.risk >= s.widen_rho):
-            baseline = found.risk if found else step.do_nothing
+        widen = not at_once and s.widen_rho is not None and (found is None or found.risk >= s.widen_rho)
+        if widen and s.k < len(ranking) and not self.evaluate.exhausted:  # the rest built only when needed
+            rest, baseline = self._table_candidates(obs, ranking[s.k :]), found.risk if found else step.do_nothing
             found = self._confirm(step, rest, baseline, first_k=len(rest) if lost else 0).best or found
         if s.redispatch and (found is None or found.risk >= s.rho_threshold) and not self.evaluate.exhausted:
             base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if lost else step.do_nothing, 0)

@@ -245,4 +245,4 @@ def test_a_policy_set_on_the_agent_is_the_one_that_ranks():
     agent.pipeline._table_candidates = lambda obs, ranking: ranked.append(int(ranking[0])) or real(obs, ranking)
     obs = e.reset(seed=0, options={"time serie id": 0})
     agent.act(obs, 0.0)
-    assert ranked == [len(agent.table) - 1]  # the risk step ranked the table with the policy set on the agent
+    assert ranked[0] == len(agent.table) - 1  # the risk step ranked the table with the policy set on the agent
