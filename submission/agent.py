@@ -78,9 +78,8 @@ class SASAgent(BaseAgent):
         self.settings = Settings.from_config(config, len(table))
         per_step, self.per_episode = (None if x is None or x < 0 else int(x) for x in simulate_limits)
         caps = [c for c in (config["max_simulate_per_step"], per_step) if c is not None]
-        budget = Budget(min(caps) if caps else None, float(config["max_ms_per_step"]))
-        budget.max_rows = config["max_rows_per_step"]
-        self.evaluate = Evaluator(budget)
+        ms, rows = float(config["max_ms_per_step"]), config["max_rows_per_step"]
+        self.evaluate = Evaluator(Budget(min(caps) if caps else None, ms, max_rows=rows))
         scorer = NullScorer() if screen is None else ScreenScorer(screen)
         horizon = None
         if self.settings.lookahead_horizon is not None and screen is not None:
@@ -119,7 +118,8 @@ class SASAgent(BaseAgent):
 
     def act(self, observation: Any, reward: float, done: bool = False) -> Any:
         start = time.perf_counter()
-        calls_before, self.pipeline.step_screened = self.evaluate.n_simulate, 0
+        calls_before = self.evaluate.n_simulate
+        self.pipeline.step_screened, self.pipeline.step_lookahead = 0, None  # this step's, even if act() raises
         self.evaluate.start_step()
         try:
             action, label, after = self._decide(observation)
@@ -131,7 +131,6 @@ class SASAgent(BaseAgent):
         self.act_seconds.append(seconds)
         self.step_records.append(self._record(observation, label, after, calls_before, seconds))
         self.n_steps += 1
-        self.pipeline.step_lookahead = None
         return action
 
     # -- the algorithm ------------------------------------------------------------------------------------------

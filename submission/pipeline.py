@@ -97,7 +97,7 @@ class Pipeline:
         self.space, self.table, self.policy, self.settings = action_space, table, policy, settings
         self.scorer, self.evaluate, self.horizon = scorer, evaluate, horizon
         self.n_kept = 0  # steps whose corrective action the look-ahead judged worse than do-nothing
-        self.step_lookahead: str | None = None
+        self.step_lookahead: str | None = None  # what the look-ahead decided this step: "prepared", "kept" or None
         self._held: tuple = (None, -1)  # (grid state, step) of the last preparation that found nothing better
         self.do_nothing = action_space({})
         self.n_screened = self.step_screened = 0
@@ -108,8 +108,7 @@ class Pipeline:
         do-nothing is simulated first (inside the budget): the next step's setpoints are grid2op's to compute."""
         s, dn = self.settings, [Candidate("do-nothing", self.do_nothing)]
         self.evaluate.stress = rules.maintenance_stress(obs, self.space, s.maintenance_horizon)
-        self.step_screened, due, next_dispatch, simulated = 0, due_lines(obs, s.maintenance_horizon), None, None
-        self.step_lookahead = None  # what the look-ahead decided this step: "prepared", "kept" or nothing
+        due, next_dispatch, simulated = due_lines(obs, s.maintenance_horizon), None, None
         if _dispatching(obs):
             simulated = self.evaluate(obs, self.do_nothing, maintenance=0.0)  # its maintenance risk: below
             last = self.evaluate.last_obs
@@ -206,8 +205,7 @@ class Pipeline:
     def _values(self, step: Step, candidates: list[Candidate], approximate: bool = False) -> np.ndarray | None:
         """Each candidate's look-ahead value (expected steps survived in the horizon; NaN: not modelled), or None
         when the scorer cannot look ahead."""
-        if not self.evaluate.budget.rows_left():
-            self.evaluate.exhausted = True
+        if self._rows_spent():
             return None
         lines, odds = self.horizon.lines(step.obs)
         found = self.scorer.look_ahead(
@@ -296,14 +294,20 @@ class Pipeline:
     def _score(
         self, obs: Any, candidates: list[Candidate], due: list[int], next_dispatch: Any, approximate: bool = False
     ) -> Scored:
-        if not self.evaluate.budget.rows_left():  # the step's screened rows are spent: nothing more is scored
-            self.evaluate.exhausted = True
+        if self._rows_spent():
             return Scored.unknown(len(candidates))
         scored, rows = self.scorer.score(
             obs, candidates, due, next_dispatch=next_dispatch, approximate_redispatch=approximate
         )
         self._count(rows)
         return scored
+
+    def _rows_spent(self) -> bool:
+        """The step's screened rows are spent: nothing more is scored, and the step's budget is exhausted."""
+        if self.evaluate.budget.rows_left():
+            return False
+        self.evaluate.exhausted = True
+        return True
 
     def _count(self, rows: int) -> None:
         self.n_screened += rows

@@ -46,6 +46,11 @@ class Scored:
         return Scored(self.risk[keep], self.losses[keep], self.maint[keep])
 
 
+def _rows(candidates: list[Candidate]) -> tuple[list, list]:
+    """The screen's inputs for ``candidates``: their actions and table indices."""
+    return [c.action for c in candidates], [c.table_index for c in candidates]
+
+
 class NullScorer:
     """Models nothing: every candidate is unknown and goes to ``obs.simulate``; no look-ahead."""
 
@@ -73,9 +78,8 @@ class ScreenScorer:
         """(what the screen says of ``candidates``, rows power-flowed). ``due``: the lines due for maintenance;
         ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a dispatch runs;
         ``approximate_redispatch``: rank shifts under a running dispatch as if grid2op played them as asked."""
-        actions, index = [c.action for c in candidates], [c.table_index for c in candidates]
         result = self.screen.score(
-            obs, actions, index, due, next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch
+            obs, *_rows(candidates), due, next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch
         )
         maint = risk.maintenance(result.contingency_risk)
         # a modelled row whose maintenance losses were not all modelled is ranked on its own max rho; confirming it
@@ -94,10 +98,9 @@ class ScreenScorer:
         """What ``submission/lookahead.py`` needs of ``candidates``: their max rho at t+1 and once the overloads
         have settled, without and after losing each of ``lines`` (candidates x lines), NaN where not modelled;
         and the rows power-flowed."""
-        actions, index = [c.action for c in candidates], [c.table_index for c in candidates]
         kw = dict(next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch)
-        first = self.screen.score(obs, actions, index, lines, **kw)
-        settled = self.screen.score(obs, actions, index, lines, persisted=True, **kw)
+        first = self.screen.score(obs, *_rows(candidates), lines, **kw)
+        settled = self.screen.score(obs, *_rows(candidates), lines, persisted=True, **kw)
         arrays = []
         for result in (first, settled):
             arrays += [np.where(result.supported, result.risk, np.nan), result.contingency_risk]
