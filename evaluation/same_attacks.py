@@ -1,0 +1,167 @@
+"""The submission and do-nothing under the same attacks: each replayed with the attacks the other one suffered.
+
+grid2op's opponent (``WeightedRandomOpponent`` on track 1) draws the line it cuts with odds that follow the line
+loadings, so an agent that changes the flows also changes which line is attacked: a scored episode compares the
+agent and do-nothing under different attacks. This tool removes that luck from one logged episode:
+
+    python evaluate.py --env ENV --seeds S --logs runs/logs          # logs the submission and do-nothing
+    python -m evaluation.same_attacks --env ENV --logs runs/logs/seed_S [--submission DIR]
+
+reads the attacks of both logged episodes (``Timeline.attacks``), plays each player again on the same scenario and
+seed with a :class:`ScheduledOpponent` that makes exactly the other's attacks (the env's own opponent settings,
+budget and cooldown kept), and prints the steps each one lasts under its own and under the other's attacks (played
+no further than the other's episode, or the attack running when it ended, lasted: its attacks are not known
+beyond). The first column replays the logged
+episodes (a check that the replay is exact).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from grid2op.Agent import DoNothingAgent
+from grid2op.Opponent import BaseOpponent
+
+from training import scenarios
+
+from .episodes import only_episode, read_timeline
+from .inputs import UserError
+from .loading import build_agent, import_submission, submission_dir
+
+#: the players of an ``evaluate.py --logs`` seed folder, in its sub-folder names
+PLAYERS = ("submission", "do-nothing")
+
+
+class ScheduledOpponent(BaseOpponent):
+    """An opponent that cuts given lines at given steps: ``schedule`` is ``[(step, line name, duration)]``, the
+    attack made on the observation of ``step`` (the line is out from observation ``step + 1`` on)."""
+
+    def __init__(self, action_space: Any) -> None:
+        super().__init__(action_space)
+        self._at: dict[int, tuple[int, int]] = {}
+
+    def init(self, partial_env: Any, schedule: list | tuple = (), **kwargs: Any) -> None:
+        index = {str(name): i for i, name in enumerate(partial_env.name_line)}
+        unknown = [line for _, line, _ in schedule if line not in index]
+        if unknown:
+            raise ValueError(f"scheduled attacks on lines this grid does not have: {unknown}")
+        self._at = {int(step): (index[line], int(duration)) for step, line, duration in schedule}
+
+    def attack(
+        self,
+        observation: Any,
+        agent_action: Any = None,
+        env_action: Any = None,
+        budget: Any = None,
+        previous_fails: Any = False,
+    ) -> tuple[Any, int | None]:
+        if observation is None:
+            return None, None
+        hit = self._at.get(int(observation.current_step))
+        if hit is None:
+            return None, None
+        line, duration = hit
+        return self.action_space({"set_line_status": [(line, -1)]}), duration
+
+
+def schedule(player_logs: Path, max_duration: int) -> list[tuple[int, str, int]]:
+    """``[(step, line, duration)]`` of a logged episode's attacks; one still running when the episode ended is
+    given the env's whole attack duration (it would have gone on)."""
+    timeline = read_timeline(player_logs)
+    attacks = []
+    for first, last, line in timeline.attacks:
+        duration = max_duration if last >= timeline.steps else last - first + 1
+        attacks.append((first - 1, line, duration))
+    return attacks
+
+
+def play(env_source: str, scenario: str, seed: int, attacks: list, make_player: Any, max_step: int | None) -> int:
+    """Steps one player lasts on ``scenario`` with env and agent seed ``seed``, under exactly ``attacks``."""
+    probe = scenarios.make_env(env_source)
+    kwargs = probe.get_kwargs()
+    probe.close()
+    settings = dict(kwargs.get("kwargs_opponent") or {}) | {"schedule": attacks}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = scenarios.make_env(env_source, opponent_class=ScheduledOpponent, kwargs_opponent=settings)
+    try:
+        options = {"time serie id": scenario} | ({"max step": max_step} if max_step else {})
+        obs = env.reset(seed=seed, options=options)
+        agent = make_player(env)
+        agent.seed(seed)
+        agent.reset(obs)
+        reward, done, steps = env.reward_range[0], False, 0
+        while not done:
+            obs, reward, done, _ = env.step(agent.act(obs, reward, done))
+            steps += 1
+        return steps  # as the Runner counts them (nb_timestep_played): the game-over step included
+    finally:
+        env.close()
+
+
+def compare(env_source: str, logs: Path, seed: int, submission: Path, max_step: int | None = None) -> dict:
+    """Steps of each player under its own logged attacks and under the other's."""
+    with ExitStack() as stack:
+        folder = submission_dir(submission, stack)
+        module = import_submission(folder)
+        probe = scenarios.make_env(env_source)
+        max_duration = int(probe.get_kwargs().get("opponent_attack_duration") or 0)
+        probe.close()
+        scenario = only_episode(logs / PLAYERS[0])
+        attacks = {who: schedule(logs / who, max_duration) for who in PLAYERS}
+        makers = {
+            "submission": lambda env: build_agent(module, env, folder),
+            "do-nothing": lambda env: DoNothingAgent(env.action_space),
+        }
+        logged = {who: read_timeline(logs / who).steps for who in PLAYERS}
+        # a player's attacks are known up to the end of its episode, or of the attack running when it ended
+        known = {who: max([logged[who]] + [step + 1 + length for step, _, length in attacks[who]]) for who in PLAYERS}
+        if max_step:
+            known = {who: min(steps, max_step) for who, steps in known.items()}
+        result = {"scenario": scenario, "seed": seed, "attacks": attacks, "players": {}}
+        for who in PLAYERS:
+            other = PLAYERS[1 - PLAYERS.index(who)]
+            result["players"][who] = {
+                "logged": logged[who],
+                "own_attacks": play(env_source, scenario, seed, attacks[who], makers[who], max_step),
+                "other_attacks": play(env_source, scenario, seed, attacks[other], makers[who], known[other]),
+            }
+        return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", required=True, help="the env the logs were played on (name or folder)")
+    parser.add_argument("--logs", required=True, type=Path, help="an evaluate.py --logs seed folder (seed_S)")
+    parser.add_argument("--seed", type=int, help="the episode's seed (default: from the folder name seed_S)")
+    parser.add_argument("--submission", default="submission", help="the submission that was logged")
+    parser.add_argument("--max-step", type=int, help="the --max-step the logs were played with")
+    parser.add_argument("--json", type=Path, help="also write the result here")
+    args = parser.parse_args(argv)
+    try:
+        if not all((args.logs / who).is_dir() for who in PLAYERS):
+            raise UserError(f"{args.logs} is not an evaluate.py --logs seed folder (needs {' and '.join(PLAYERS)}/)")
+        seed = args.seed if args.seed is not None else int(args.logs.name.removeprefix("seed_"))
+        result = compare(args.env, args.logs, seed, Path(args.submission), args.max_step)
+    except (UserError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{result['scenario']}, seed {seed}: steps lasted")
+    print(f"{'player':<12}{'logged':>8}{'own attacks':>14}{'other attacks':>15}")
+    for who, steps in result["players"].items():
+        print(f"{who:<12}{steps['logged']:>8}{steps['own_attacks']:>14}{steps['other_attacks']:>15}")
+    for who in PLAYERS:
+        print(f"{who}'s attacks: {result['attacks'][who]}")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

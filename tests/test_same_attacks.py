@@ -1,0 +1,77 @@
+"""evaluation.same_attacks: a scheduled opponent makes exactly the given attacks, and a logged episode replays
+exactly under its own attacks (track 1's august with seed 7, where do-nothing is lost at step 27)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from grid2op.Agent import DoNothingAgent
+
+import evaluate
+from evaluation import same_attacks
+from evaluation.same_attacks import ScheduledOpponent
+from training import scenarios
+
+TRACK1 = "l2rpn_neurips_2020_track1"
+DO_NOTHING = """from grid2op.Agent import DoNothingAgent
+
+
+def make_agent(env, this_directory_path):
+    return DoNothingAgent(env.action_space)
+"""
+
+
+def scheduled_env(schedule: list) -> object:
+    kwargs = scenarios.make_env(TRACK1).get_kwargs()
+    settings = dict(kwargs["kwargs_opponent"]) | {"schedule": schedule}
+    return scenarios.make_env(TRACK1, opponent_class=ScheduledOpponent, kwargs_opponent=settings)
+
+
+def test_the_scheduled_attack_and_no_other_is_made() -> None:
+    env = scheduled_env([(2, "48_50_136", 3)])  # a cut that overloads nothing: no line trips after it
+    line = list(env.name_line).index("48_50_136")
+    obs = env.reset(seed=0, options={"time serie id": 0})
+    agent, status, attacked = DoNothingAgent(env.action_space), [obs.line_status.copy()], []
+    for _ in range(8):
+        obs, _, done, info = env.step(agent.act(obs, 0.0, False))
+        assert not done
+        status.append(obs.line_status.copy())
+        attacked.append(
+            np.flatnonzero(info["opponent_attack_line"]).tolist() if info["opponent_attack_line"] is not None else []
+        )
+    env.close()
+    status = np.array(status)
+    assert status[:3, line].all() and not status[3:, line].any()  # cut on the observation of step 2, kept out
+    assert attacked == [[], [], [line], [line], [line], [], [], []]  # for exactly its duration
+    assert status[:, np.arange(status.shape[1]) != line].all()  # nothing else went out
+
+
+def test_an_unknown_line_is_named() -> None:
+    with pytest.raises(Exception, match="no_such_line"):
+        scheduled_env([(2, "no_such_line", 3)])
+
+
+def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) -> None:
+    package = tmp_path / "submission"
+    package.mkdir()
+    (package / "__init__.py").write_text(DO_NOTHING)
+    argv = ["--submission", str(package), "--env", TRACK1, "--seeds", "7", "--max-step", "30"]
+    assert evaluate.main([*argv, "--logs", str(tmp_path / "logs"), "--json", str(tmp_path / "r.json")]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["episodes"][0]["steps"] == 27  # august, lost
+    logs = tmp_path / "logs" / "seed_7"
+    out = tmp_path / "same.json"
+    rc = same_attacks.main(["--env", TRACK1, "--logs", str(logs), "--submission", str(package), "--max-step", "30",
+                            "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["attacks"]["submission"] == result["attacks"]["do-nothing"] == [[17, "62_63_160", 48]]
+    for steps in result["players"].values():
+        assert steps == {"logged": 27, "own_attacks": 27, "other_attacks": 27}
+
+
+def test_a_folder_without_both_players_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert same_attacks.main(["--env", TRACK1, "--logs", str(tmp_path)]) == 2
+    assert "not an evaluate.py --logs seed folder" in capsys.readouterr().err
