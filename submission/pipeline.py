@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from . import redispatch, risk, rules
+from . import lookahead, redispatch, risk, rules
 from .lookahead import Horizon
 from .policy import top_k
 from .scorer import Candidate, Scored
@@ -41,6 +41,7 @@ class Settings:
     lookahead_horizon: int | None
     lookahead_k: int
     lookahead_rho: float
+    endgame_horizon: int | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -53,6 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("lookahead_horizon", int), int(config["lookahead_k"]), float(config["lookahead_rho"]),
+            maybe("endgame_horizon", int),
         )  # fmt: skip
 
 
@@ -257,7 +259,30 @@ class Pipeline:
             ranked_only = s.shift_confirm is not None and not lost and step.next_dispatch is not None
             approximate = lost or s.shift_confirm is not None
             found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
-        return self._no_harm(step, found)
+        return self._no_harm(step, self._end_game(step, found))
+
+    def _end_game(self, step: Step, found: SearchResult | None) -> SearchResult | None:
+        """With ``endgame_horizon``, an action that leaves a line overloaded (risk >= 1) is played only when it
+        lasts at least as long as do-nothing, both followed by nothing for the horizon in grid2op's own step
+        model on persisted injections (:func:`~submission.lookahead.steps_survived`); else do-nothing, counted
+        in ``n_kept``. The rollouts' steps count as simulate calls; without budget for them ``found`` stands."""
+        h = self.settings.endgame_horizon
+        if h is None or found is None or step.do_nothing is None or found.risk < 1.0:
+            return found
+        if not self.evaluate.budget.left() or (
+            self.evaluate.budget.max_calls is not None
+            and self.evaluate.budget.calls + 2 * h > self.evaluate.budget.max_calls
+        ):
+            return found
+        survived, played = lookahead.steps_survived(step.obs, [self.do_nothing, found.action], h)
+        for _ in range(played):
+            self.evaluate.budget.spend()
+        self.evaluate.n_simulate += played
+        if None in survived or survived[0] <= survived[1]:
+            return found
+        self.n_kept += 1
+        self.step_lookahead = "kept"
+        return None
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model
