@@ -262,12 +262,15 @@ class Pipeline:
         return self._no_harm(step, self._end_game(step, found))
 
     def _end_game(self, step: Step, found: SearchResult | None) -> SearchResult | None:
-        """With ``endgame_horizon``, an action that leaves a line overloaded (risk >= 1) is played only when it
-        lasts at least as long as do-nothing, both followed by nothing for the horizon in grid2op's own step
-        model on persisted injections (:func:`~submission.lookahead.steps_survived`); else do-nothing, counted
-        in ``n_kept``. The rollouts' steps count as simulate calls; without budget for them ``found`` stands."""
+        """With ``endgame_horizon``, an action that leaves a line overloaded (risk >= 1), when no table topology
+        played next could clear that (:meth:`_clearable`), is played only when it lasts at least as long as
+        do-nothing, both followed by nothing for the horizon in grid2op's own step model on persisted injections
+        (:func:`~submission.lookahead.steps_survived`); else do-nothing, counted in ``n_kept``. The rollouts'
+        steps count as simulate calls; without budget for them ``found`` stands."""
         h = self.settings.endgame_horizon
         if h is None or found is None or step.do_nothing is None or found.risk < 1.0:
+            return found
+        if self._clearable(step, found):
             return found
         if not self.evaluate.budget.left() or (
             self.evaluate.budget.max_calls is not None
@@ -283,6 +286,32 @@ class Pipeline:
         self.n_kept += 1
         self.step_lookahead = "kept"
         return None
+
+    def _clearable(self, step: Step, found: SearchResult) -> bool:
+        """Whether the overloads ``found`` leaves could be cleared next step: its topology (its table row, or
+        do-nothing under shifts alone) with each table topology on another substation the rules allow, screened
+        in one batch as one row each (the injections of the next step); True when one screens below 1, and when
+        it cannot be told (a base that is not a table row, an unsupported screen): ``found`` then stands."""
+        base_label = found.label.split("+shift:")[0]
+        if base_label == "do-nothing":
+            base = self.do_nothing
+        elif base_label.startswith("table:"):
+            base = self.table[int(base_label.split(":")[1])]
+        elif "+shift:" not in found.label:
+            base = found.action
+        else:
+            return True
+        touched = set(np.flatnonzero(base.get_topological_impact()[1]).tolist())
+        rows = [
+            Candidate(f"{base_label}+{rules.table_label(i)}", base + action)
+            for i, action in rules.table_rows(step.obs, self.table, np.arange(len(self.table)), self.space)
+            if int(self.table.sub_ids[i]) not in touched
+        ]
+        if not rows:
+            return False
+        scored = self._score(step.obs, rows, step.due, step.next_dispatch, approximate=True)
+        risks = np.asarray(scored.risk, dtype=np.float64)
+        return bool(np.all(np.isnan(risks)) or np.nanmin(risks) < 1.0)
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model

@@ -132,26 +132,30 @@ def test_do_no_harm_plays_an_action_only_when_its_look_ahead_is_no_worse(found_v
 
 
 @pytest.mark.parametrize(
-    "survived, risk_after, kept",
-    [([6, 4], 1.1, True), ([4, 6], 1.1, False), ([6, 6], 1.1, False), ([6, 4], 0.9, False)],
-)
+    "survived, risk_after, clearable, kept",
+    [([6, 4], 1.1, False, True), ([4, 6], 1.1, False, False), ([6, 6], 1.1, False, False),
+     ([6, 4], 0.9, False, False), ([6, 4], 1.1, True, False)],
+)  # fmt: skip
 def test_the_end_game_keeps_do_nothing_only_when_it_outlasts_an_action_that_leaves_an_overload(
-    monkeypatch, survived, risk_after, kept
+    monkeypatch, survived, risk_after, clearable, kept
 ):
-    """An action leaving a line overloaded (risk >= 1) gives way to do-nothing when do-nothing's rollout lasts
-    strictly longer; one that clears the overloads is never rolled out; the rollouts' steps are counted."""
+    """An action leaving a line overloaded (risk >= 1) that no next topology could clear gives way to do-nothing
+    when do-nothing's rollout lasts strictly longer; one that clears the overloads, or whose overloads a next
+    topology could clear, is never rolled out; the rollouts' steps are counted."""
     calls = []
     monkeypatch.setattr(
         "submission.lookahead.steps_survived", lambda obs, actions, h: (calls.append(h) or survived, sum(survived))
     )
     pipeline = no_harm_pipeline({})
     pipeline.horizon = None  # the survival value's do-no-harm off: only the end game decides
+    monkeypatch.setattr(pipeline, "_clearable", lambda step, found: clearable)
     step = Step(SimpleNamespace(), [], None, 1.2, np.nan, False)
     found = SearchResult("act", "table:1", risk_after, 3)
     chosen = pipeline._end_game(step, found)
     assert (chosen is None) == kept and pipeline.n_kept == int(kept)
-    assert calls == ([] if risk_after < 1.0 else [12])
-    assert pipeline.evaluate.n_simulate == (0 if risk_after < 1.0 else sum(survived))
+    rolled = risk_after >= 1.0 and not clearable
+    assert calls == ([12] if rolled else [])
+    assert pipeline.evaluate.n_simulate == (sum(survived) if rolled else 0)
 
 
 def test_the_end_game_rollout_loses_the_grid_when_grid2op_does():
@@ -175,6 +179,26 @@ def test_the_end_game_rollout_loses_the_grid_when_grid2op_does():
     survived, played = steps_survived(obs, [nothing, nothing], 12)
     assert survived == [3, 3] and played == 6
     assert steps_survived(obs, [nothing], 2) == ([2], 2)  # the horizon's end is not a game over
+
+
+def test_overloads_are_clearable_when_a_next_topology_screens_below_one():
+    """Track 1's february with seed 7 (see above): on the observation of step 18, nine lines overloaded after the
+    attack, no topology of the table played after doing nothing clears them; on the calm first observation
+    (pretending do-nothing left an overload) one does."""
+    e = env(TRACK1)
+    agent = load_agent(e.action_space, MODELS / TRACK1)
+    obs = e.reset(seed=7, options={"time serie id": 1})
+    nothing = e.action_space({})
+
+    def clearable(obs):
+        agent.evaluate.start_step()
+        step = agent.pipeline.begin(obs)
+        return agent.pipeline._clearable(step, SearchResult(nothing, "do-nothing", 1.05, 0))
+
+    assert clearable(obs)
+    for _ in range(18):
+        obs, *_ = e.step(nothing)
+    assert (obs.rho >= 1.0).sum() == 9 and not clearable(obs)
 
 
 def test_a_work_budget_makes_decisions_independent_of_the_clock(monkeypatch):
