@@ -87,3 +87,74 @@ class Horizon:
         odds = self.threat.odds(obs)
         keep = odds > 0
         return [int(x) for x in self.threat.lines[keep]], odds[keep]
+
+
+def _persisted_env(obs: Any, steps: int) -> Any:
+    """grid2op's own step model from ``obs`` for ``steps`` steps, on the next step's forecast injections held
+    (``obs.get_env_from_external_forecasts``); raises when grid2op cannot make it."""
+    arrays = obs.get_forecast_arrays()[:4]  # load_p, load_q, prod_p, prod_v: row 0 now, the last t+1
+    held = [np.repeat(np.asarray(a)[-1:], steps + 1, axis=0) for a in arrays]
+    return obs.get_env_from_external_forecasts(*held, with_maintenance=True)
+
+
+def clears_after(obs: Any, first: Any, seconds: list) -> tuple[bool | None, int]:
+    """Whether some action of ``seconds``, played the step after ``first``, leaves no line overloaded (max rho
+    < 1, not illegal, the game on), in grid2op's own step model on persisted injections; None when it cannot be
+    told. Also the number of steps played."""
+    try:
+        env = _persisted_env(obs, 2)
+    except Exception as exc:
+        logger.warning("end game: no forecast environment (%r)", exc)
+        return None, 0
+    played = 0
+    try:
+        for second in seconds:
+            env.reset()
+            _, _, done, info = env.step(first)
+            played += 1
+            if done or info.get("is_illegal") or info.get("is_ambiguous"):
+                return False, played
+            after, _, done, info = env.step(second)
+            played += 1
+            if not done and not (info.get("is_illegal") or info.get("is_ambiguous")) and after.rho.max() < 1.0:
+                return True, played
+        return False, played
+    except Exception as exc:
+        logger.warning("end game: a rollout raised (%r)", exc)
+        return None, played
+    finally:
+        env.close()
+
+
+def steps_survived(obs: Any, actions: list, horizon: int) -> tuple[list[int | None], int]:
+    """Per action, the steps the grid lasts within ``horizon`` when it is played now and nothing after, in grid2op's
+    own step model (``obs.get_env_from_external_forecasts``: overflow counters, protections, cooldowns,
+    maintenance as the observation announces it) on the next step's forecast injections held for the horizon
+    (persistence; never the chronics' future); ``horizon`` when it lasts them all. None for every action when the
+    forecast environment cannot be made. Also the number of steps played (each one power flow)."""
+    try:
+        env = _persisted_env(obs, horizon)
+    except Exception as exc:  # a grid2op without forecast environments, or a failed one: nothing to tell
+        logger.warning("end game: no forecast environment (%r)", exc)
+        return [None] * len(actions), 0
+    survived: list[int | None] = []
+    played = 0
+    try:
+        for action in actions:
+            env.reset()
+            steps, done, first = 0, False, action
+            while not done and steps < horizon:
+                _, _, done, info = env.step(first)
+                first = env.action_space({})
+                steps, played = steps + 1, played + 1
+                if info.get("is_illegal") or info.get("is_ambiguous"):
+                    steps = None
+                    break
+            # the episode of the forecast environment ends after the horizon's last row: that is not a game over
+            survived.append(steps if steps is None or not done or steps < horizon else horizon)
+    except Exception as exc:
+        logger.warning("end game: a rollout raised (%r)", exc)
+        survived = [None] * len(actions)
+    finally:
+        env.close()
+    return survived, played
