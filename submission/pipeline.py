@@ -16,14 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from . import lookahead, redispatch, risk, rules
+from . import redispatch, risk, rules
 from .lookahead import Horizon
 from .policy import top_k
 from .scorer import Candidate, Scored
 from .search import Confirmed, Evaluator, SearchResult, confirm
-
-#: the end game steps this many next topologies (and each with the chosen action's shifts again) after it
-FOLLOW_UPS = 10
 
 
 @dataclass(frozen=True)
@@ -44,7 +41,6 @@ class Settings:
     lookahead_horizon: int | None
     lookahead_k: int
     lookahead_rho: float
-    endgame_horizon: int | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -57,7 +53,6 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("lookahead_horizon", int), int(config["lookahead_k"]), float(config["lookahead_rho"]),
-            maybe("endgame_horizon", int),
         )  # fmt: skip
 
 
@@ -262,74 +257,7 @@ class Pipeline:
             ranked_only = s.shift_confirm is not None and not lost and step.next_dispatch is not None
             approximate = lost or s.shift_confirm is not None
             found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
-        return self._no_harm(step, self._end_game(step, found))
-
-    def _end_game(self, step: Step, found: SearchResult | None) -> SearchResult | None:
-        """With ``endgame_horizon``, an action that leaves a line overloaded (risk >= 1), when no table topology
-        played next could clear that (:meth:`_clearable`), is played only when it lasts at least as long as
-        do-nothing, both followed by nothing for the horizon in grid2op's own step model on persisted injections
-        (:func:`~submission.lookahead.steps_survived`); else do-nothing, counted in ``n_kept``. The rollouts'
-        steps count as simulate calls; without budget for them ``found`` stands."""
-        h = self.settings.endgame_horizon
-        if h is None or found is None or step.do_nothing is None or found.risk < 1.0:
-            return found
-        if self._clearable(step, found):
-            return found
-        if not self.evaluate.budget.left() or (
-            self.evaluate.budget.max_calls is not None
-            and self.evaluate.budget.calls + 2 * h > self.evaluate.budget.max_calls
-        ):
-            return found
-        survived, played = lookahead.steps_survived(step.obs, [self.do_nothing, found.action], h)
-        for _ in range(played):
-            self.evaluate.budget.spend()
-        self.evaluate.n_simulate += played
-        if None in survived or survived[0] <= survived[1]:
-            return found
-        self.n_kept += 1
-        self.step_lookahead = "kept"
-        return None
-
-    def _clearable(self, step: Step, found: SearchResult) -> bool:
-        """Whether the overloads ``found`` leaves could be cleared next step: its topology (its table row, or
-        do-nothing under shifts alone) with each table topology on another substation the rules allow, screened
-        in one batch as one row each (the injections of the next step); True when one screens below 1, and when
-        it cannot be told (a base that is not a table row, an unsupported screen): ``found`` then stands."""
-        base_label = found.label.split("+shift:")[0]
-        if base_label == "do-nothing":
-            base = self.do_nothing
-        elif base_label.startswith("table:"):
-            base = self.table[int(base_label.split(":")[1])]
-        elif "+shift:" not in found.label:
-            base = found.action
-        else:
-            return True
-        touched = set(np.flatnonzero(base.get_topological_impact()[1]).tolist())
-        nexts = [
-            action
-            for i, action in rules.table_rows(step.obs, self.table, np.arange(len(self.table)), self.space)
-            if int(self.table.sub_ids[i]) not in touched
-        ]
-        rows = [Candidate(f"{base_label}+next", base + action) for action in nexts]
-        if not rows:
-            return False
-        scored = self._score(step.obs, rows, step.due, step.next_dispatch, approximate=True)
-        risks = np.asarray(scored.risk, dtype=np.float64)
-        if np.all(np.isnan(risks)) or np.nanmin(risks) < 1.0:
-            return True
-        # the screen leaves out redispatch: the best FOLLOW_UPS next topologies, alone and with found's shifts
-        # played again (target dispatch accumulates), and those shifts alone, stepped after found in grid2op
-        order = np.argsort(np.where(np.isnan(risks), np.inf, risks), kind="stable")[:FOLLOW_UPS]
-        seconds = [nexts[int(i)] for i in order]
-        again = found.action.redispatch
-        if np.any(again != 0):
-            shifts = self.space({"redispatch": [(int(g), float(again[g])) for g in np.flatnonzero(again)]})
-            seconds = [shifts] + [a + shifts for a in seconds] + seconds
-        cleared, played = lookahead.clears_after(step.obs, found.action, seconds)
-        for _ in range(played):
-            self.evaluate.budget.spend()
-        self.evaluate.n_simulate += played
-        return cleared is None or cleared
+        return self._no_harm(step, found)
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model

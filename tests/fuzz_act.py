@@ -44,7 +44,6 @@ CONFIGS = {
     "screened": {"rho_threshold": 0.0, "screen": True, "redispatch": True, "shift_confirm": 2},
     "shipped+screen": {"screen": True},
     "lookahead": {"screen": True, "lookahead_horizon": 12, "lookahead_rho": 0.0, "rho_threshold": 0.5},
-    "endgame": {"screen": True, "redispatch": True, "endgame_horizon": 12, "rho_threshold": 0.0},
 }
 
 

@@ -114,7 +114,7 @@ def no_harm_pipeline(values):
         {"k": 1, "rho_threshold": 0.95, "revert_rho": 0.8, "maintenance_horizon": 12, "redispatch": False,
          "confirm": 1, "widen_rho": None, "loss_margin": 0.0, "revert_loss_margin": None,
          "loss_topology_gain": None, "shift_confirm": None, "lookahead_horizon": 12, "lookahead_k": 5,
-         "lookahead_rho": 0.9, "endgame_horizon": 12}, 10)  # fmt: skip
+         "lookahead_rho": 0.9}, 10)  # fmt: skip
     space = lambda d: "dn"  # noqa: E731
     return Pipeline(space, None, None, settings, FakeScorer(values), Evaluator(), Horizon(12, 3, None))
 
@@ -129,79 +129,6 @@ def test_do_no_harm_plays_an_action_only_when_its_look_ahead_is_no_worse(found_v
     found = SearchResult("act", "table:1", 0.7, 3)
     chosen = pipeline._no_harm(step, found)
     assert (chosen is None) == kept and pipeline.n_kept == int(kept)
-
-
-@pytest.mark.parametrize(
-    "survived, risk_after, clearable, kept",
-    [([6, 4], 1.1, False, True), ([4, 6], 1.1, False, False), ([6, 6], 1.1, False, False),
-     ([6, 4], 0.9, False, False), ([6, 4], 1.1, True, False)],
-)  # fmt: skip
-def test_the_end_game_keeps_do_nothing_only_when_it_outlasts_an_action_that_leaves_an_overload(
-    monkeypatch, survived, risk_after, clearable, kept
-):
-    """An action leaving a line overloaded (risk >= 1) that no next topology could clear gives way to do-nothing
-    when do-nothing's rollout lasts strictly longer; one that clears the overloads, or whose overloads a next
-    topology could clear, is never rolled out; the rollouts' steps are counted."""
-    calls = []
-    monkeypatch.setattr(
-        "submission.lookahead.steps_survived", lambda obs, actions, h: (calls.append(h) or survived, sum(survived))
-    )
-    pipeline = no_harm_pipeline({})
-    pipeline.horizon = None  # the survival value's do-no-harm off: only the end game decides
-    monkeypatch.setattr(pipeline, "_clearable", lambda step, found: clearable)
-    step = Step(SimpleNamespace(), [], None, 1.2, np.nan, False)
-    found = SearchResult("act", "table:1", risk_after, 3)
-    chosen = pipeline._end_game(step, found)
-    assert (chosen is None) == kept and pipeline.n_kept == int(kept)
-    rolled = risk_after >= 1.0 and not clearable
-    assert calls == ([12] if rolled else [])
-    assert pipeline.evaluate.n_simulate == (sum(survived) if rolled else 0)
-
-
-def test_the_end_game_rollout_loses_the_grid_when_grid2op_does():
-    """Track 1's february with seed 7: the attack on 62_63_160 on step 17 leaves 9 lines overloaded; doing
-    nothing, grid2op ends the game at step 21. From the observation of step 18, the rollout (persisted
-    injections, grid2op's own step model) lasts the same 3 steps; reconnecting nothing changes that."""
-    from submission.lookahead import clears_after, steps_survived
-
-    e = env(TRACK1)
-    obs = e.reset(seed=7, options={"time serie id": 1})
-    nothing = e.action_space({})
-    for _ in range(18):
-        obs, _, done, _ = e.step(nothing)
-        assert not done
-    assert not obs.line_status[list(e.name_line).index("62_63_160")] and (obs.rho >= 1.0).sum() == 9
-    steps = 0
-    while not done:
-        _, _, done, _ = e.step(nothing)
-        steps += 1
-    assert steps == 3  # grid2op: game over at step 21
-    survived, played = steps_survived(obs, [nothing, nothing], 12)
-    assert survived == [3, 3] and played == 6
-    assert steps_survived(obs, [nothing], 2) == ([2], 2)  # the horizon's end is not a game over
-    assert clears_after(obs, nothing, [nothing, nothing]) == (False, 4)  # nine lines stay overloaded
-    calm = e.reset(seed=7, options={"time serie id": 1})
-    assert clears_after(calm, nothing, [nothing]) == (True, 2)
-
-
-def test_overloads_are_clearable_when_a_next_topology_screens_below_one():
-    """Track 1's february with seed 7 (see above): on the observation of step 18, nine lines overloaded after the
-    attack, no topology of the table played after doing nothing clears them; on the calm first observation
-    (pretending do-nothing left an overload) one does."""
-    e = env(TRACK1)
-    agent = load_agent(e.action_space, MODELS / TRACK1)
-    obs = e.reset(seed=7, options={"time serie id": 1})
-    nothing = e.action_space({})
-
-    def clearable(obs):
-        agent.evaluate.start_step()
-        step = agent.pipeline.begin(obs)
-        return agent.pipeline._clearable(step, SearchResult(nothing, "do-nothing", 1.05, 0))
-
-    assert clearable(obs)
-    for _ in range(18):
-        obs, *_ = e.step(nothing)
-    assert (obs.rho >= 1.0).sum() == 9 and not clearable(obs)
 
 
 def test_a_work_budget_makes_decisions_independent_of_the_clock(monkeypatch):
