@@ -54,6 +54,7 @@ def test_an_unknown_line_is_named() -> None:
         scheduled_env([(2, "no_such_line", 3)])
 
 
+@pytest.mark.slow  # an evaluate.py run with logs, then four replays: ~25 s
 def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) -> None:
     package = tmp_path / "submission"
     package.mkdir()
