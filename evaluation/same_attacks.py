@@ -147,7 +147,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not all((args.logs / who).is_dir() for who in PLAYERS):
             raise UserError(f"{args.logs} is not an evaluate.py --logs seed folder (needs {' and '.join(PLAYERS)}/)")
-        seed = args.seed if args.seed is not None else int(args.logs.name.removeprefix("seed_"))
+        seed = args.seed
+        if seed is None:
+            if not args.logs.name.removeprefix("seed_").isdigit():
+                raise UserError(f"no seed in the folder name {args.logs.name!r} (seed_S): give --seed")
+            seed = int(args.logs.name.removeprefix("seed_"))
         result = compare(args.env, args.logs, seed, Path(args.submission), args.max_step)
     except (UserError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

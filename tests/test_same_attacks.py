@@ -76,3 +76,11 @@ def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) 
 def test_a_folder_without_both_players_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert same_attacks.main(["--env", TRACK1, "--logs", str(tmp_path)]) == 2
     assert "not an evaluate.py --logs seed folder" in capsys.readouterr().err
+
+
+def test_a_folder_without_a_seed_in_its_name_asks_for_one(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    logs = tmp_path / "episode"
+    for who in same_attacks.PLAYERS:
+        (logs / who).mkdir(parents=True)
+    assert same_attacks.main(["--env", TRACK1, "--logs", str(logs)]) == 2
+    assert "give --seed" in capsys.readouterr().err
