@@ -11,8 +11,7 @@ reads the attacks of both logged episodes (``Timeline.attacks``), plays each pla
 seed with a :class:`ScheduledOpponent` that makes exactly the other's attacks (the env's own opponent settings,
 budget and cooldown kept), and prints the steps each one lasts under its own and under the other's attacks (played
 no further than the other's episode, or the attack running when it ended, lasted: its attacks are not known
-beyond). The first column replays the logged
-episodes (a check that the replay is exact).
+beyond). The first column replays the logged episodes (a check that the replay is exact).
 """
 
 from __future__ import annotations
@@ -30,12 +29,10 @@ from grid2op.Opponent import BaseOpponent
 
 from training import scenarios
 
-from .episodes import only_episode, read_timeline
+from .episodes import Timeline, only_episode, read_timeline
 from .inputs import UserError
 from .loading import build_agent, import_submission, submission_dir
-
-#: the players of an ``evaluate.py --logs`` seed folder, in its sub-folder names
-PLAYERS = ("submission", "do-nothing")
+from .scoring import AGENTS as PLAYERS  # the players of an ``evaluate.py --logs`` seed folder, its sub-folders
 
 
 class ScheduledOpponent(BaseOpponent):
@@ -70,10 +67,9 @@ class ScheduledOpponent(BaseOpponent):
         return self.action_space({"set_line_status": [(line, -1)]}), duration
 
 
-def schedule(player_logs: Path, max_duration: int) -> list[tuple[int, str, int]]:
+def schedule(timeline: Timeline, max_duration: int) -> list[tuple[int, str, int]]:
     """``[(step, line, duration)]`` of a logged episode's attacks; one still running when the episode ended is
     given the env's whole attack duration (it would have gone on)."""
-    timeline = read_timeline(player_logs)
     attacks = []
     for first, last, line in timeline.attacks:
         duration = max_duration if last >= timeline.steps else last - first + 1
@@ -81,15 +77,17 @@ def schedule(player_logs: Path, max_duration: int) -> list[tuple[int, str, int]]
     return attacks
 
 
-def play(env_source: str, scenario: str, seed: int, attacks: list, make_player: Any, max_step: int | None) -> int:
-    """Steps one player lasts on ``scenario`` with env and agent seed ``seed``, under exactly ``attacks``."""
-    probe = scenarios.make_env(env_source)
-    kwargs = probe.get_kwargs()
-    probe.close()
+def scheduled_env(env_source: str, kwargs: dict, attacks: list) -> Any:
+    """The env made from ``env_source`` with a :class:`ScheduledOpponent` making ``attacks``; ``kwargs``: the
+    env's own ``get_kwargs()`` (its opponent's other settings are kept: the agent reads them)."""
     settings = dict(kwargs.get("kwargs_opponent") or {}) | {"schedule": attacks}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        env = scenarios.make_env(env_source, opponent_class=ScheduledOpponent, kwargs_opponent=settings)
+        return scenarios.make_env(env_source, opponent_class=ScheduledOpponent, kwargs_opponent=settings)
+
+
+def play(env: Any, scenario: str, seed: int, make_player: Any, max_step: int | None) -> int:
+    """Steps one player lasts in ``env`` (closed after) on ``scenario`` with env and agent seed ``seed``."""
     try:
         options = {"time serie id": scenario} | ({"max step": max_step} if max_step else {})
         obs = env.reset(seed=seed, options=options)
@@ -111,26 +109,34 @@ def compare(env_source: str, logs: Path, seed: int, submission: Path, max_step: 
         folder = submission_dir(submission, stack)
         module = import_submission(folder)
         probe = scenarios.make_env(env_source)
-        max_duration = int(probe.get_kwargs().get("opponent_attack_duration") or 0)
+        kwargs = probe.get_kwargs()
         probe.close()
+        max_duration = int(kwargs.get("opponent_attack_duration") or 0)
         scenario = only_episode(logs / PLAYERS[0])
-        attacks = {who: schedule(logs / who, max_duration) for who in PLAYERS}
+        timelines = {who: read_timeline(logs / who) for who in PLAYERS}
+        attacks = {who: schedule(timelines[who], max_duration) for who in PLAYERS}
         makers = {
             "submission": lambda env: build_agent(module, env, folder),
             "do-nothing": lambda env: DoNothingAgent(env.action_space),
         }
-        logged = {who: read_timeline(logs / who).steps for who in PLAYERS}
+        logged = {who: timelines[who].steps for who in PLAYERS}
         # a player's attacks are known up to the end of its episode, or of the attack running when it ended
         known = {who: max([logged[who]] + [step + 1 + length for step, _, length in attacks[who]]) for who in PLAYERS}
         if max_step:
             known = {who: min(steps, max_step) for who, steps in known.items()}
         result = {"scenario": scenario, "seed": seed, "attacks": attacks, "players": {}}
+
+        def under(player: str, attacker: str, limit: int | None) -> int:
+            """Steps ``player`` lasts under ``attacker``'s attacks."""
+            env = scheduled_env(env_source, kwargs, attacks[attacker])
+            return play(env, scenario, seed, makers[player], limit)
+
         for who in PLAYERS:
             other = PLAYERS[1 - PLAYERS.index(who)]
             result["players"][who] = {
                 "logged": logged[who],
-                "own_attacks": play(env_source, scenario, seed, attacks[who], makers[who], max_step),
-                "other_attacks": play(env_source, scenario, seed, attacks[other], makers[who], known[other]),
+                "own_attacks": under(who, who, max_step),
+                "other_attacks": under(who, other, known[other]),
             }
         return result
 

@@ -99,8 +99,9 @@ class ScreenScorer:
         have settled, without and after losing each of ``lines`` (candidates x lines), NaN where not modelled;
         and the rows power-flowed."""
         kw = dict(next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch)
-        first = self.screen.score(obs, *_rows(candidates), lines, **kw)
-        settled = self.screen.score(obs, *_rows(candidates), lines, persisted=True, **kw)
+        rows = _rows(candidates)
+        first = self.screen.score(obs, *rows, lines, **kw)
+        settled = self.screen.score(obs, *rows, lines, persisted=True, **kw)
         arrays = []
         for result in (first, settled):
             arrays += [np.where(result.supported, result.risk, np.nan), result.contingency_risk]

@@ -12,7 +12,6 @@ from grid2op.Agent import DoNothingAgent
 
 import evaluate
 from evaluation import same_attacks
-from evaluation.same_attacks import ScheduledOpponent
 from training import scenarios
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -25,9 +24,7 @@ def make_agent(env, this_directory_path):
 
 
 def scheduled_env(schedule: list) -> object:
-    kwargs = scenarios.make_env(TRACK1).get_kwargs()
-    settings = dict(kwargs["kwargs_opponent"]) | {"schedule": schedule}
-    return scenarios.make_env(TRACK1, opponent_class=ScheduledOpponent, kwargs_opponent=settings)
+    return same_attacks.scheduled_env(TRACK1, scenarios.make_env(TRACK1).get_kwargs(), schedule)
 
 
 def test_the_scheduled_attack_and_no_other_is_made() -> None:
