@@ -80,9 +80,6 @@ class SASAgent(BaseAgent):
         caps = [c for c in (config["max_simulate_per_step"], per_step) if c is not None]
         ms, rows = float(config["max_ms_per_step"]), config["max_rows_per_step"]
         self.evaluate = Evaluator(Budget(min(caps) if caps else None, ms, max_rows=rows))
-        self.evaluate.overflow_weight = float(config["overflow_weight"])
-        if screen is not None:
-            screen.overflow_weight = float(config["overflow_weight"])
         scorer = NullScorer() if screen is None else ScreenScorer(screen)
         horizon = None
         if self.settings.lookahead_horizon is not None and screen is not None:

@@ -109,9 +109,6 @@ SCHEMA: dict[str, Key] = {
     "shift_confirm": Key(
         None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
     ),
-    "overflow_weight": Key(
-        0.0, _number(0.0, 10.0), "risk: + this per step an overloaded line has been over already (0: max rho)"
-    ),
     "lookahead_horizon": Key(
         None, _integer(1, 10_000, none=True), "look-ahead steps: value = expected steps survived (null: off)"
     ),

@@ -29,17 +29,6 @@ def max_rho(rho: Any) -> float:
     return float(rho.max())
 
 
-def overflowing(rho: Any, counter: Any, weight: float) -> np.ndarray:
-    """The loading ``rho`` (one vector, or rows of them) with ``weight`` added per step each overloaded line
-    (rho > 1) has already been over its limit (``counter``: the observation's protection counters): a line that
-    stays over trips once its counter passes ``NB_TIMESTEP_OVERFLOW_ALLOWED``, so the same loading is more
-    dangerous on a line near its trip than on one just overloaded (weight 0: ``rho`` itself)."""
-    rho = np.asarray(rho, dtype=np.float64)
-    if not weight:
-        return rho
-    return rho + np.where(rho > 1.0, float(weight) * np.asarray(counter, dtype=np.float64), 0.0)
-
-
 def rows_max_rho(rho: np.ndarray) -> np.ndarray:
     """:func:`max_rho` of each row of a (rows, lines) matrix."""
     rho = np.asarray(rho, dtype=np.float64)

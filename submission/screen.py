@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import lightsim
-from .risk import overflowing, rows_max_rho
+from .risk import rows_max_rho
 from .sweep import Row, State, Sweeper, initial_voltages
 
 logger = logging.getLogger(__name__)
@@ -73,8 +73,6 @@ class Screen:
         self._flows = Sweeper(ls, cls, protections)
         #: steps a line may stay above the soft threshold before it trips (None: protections not modelled)
         self.allowed_steps = None if protections is None else protections[2]
-        #: config ``overflow_weight``: a row's risk counts each step an overloaded line has been over already
-        self.overflow_weight = 0.0
         self._sim, self._slack_pos = None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
@@ -343,8 +341,7 @@ class Screen:
         lost = np.zeros((len(batch), state.status.size), dtype=bool)
         lost[idx.size + np.arange(pair_k.size), np.asarray(lines, dtype=int)[pair_j]] = True
         rho, losses, result.n_rows = self._flows.simulate(state, batch, lost)
-        loading = overflowing(rho, state.counter, self.overflow_weight)
-        risk = np.where(np.isnan(rho).all(axis=1), np.nan, rows_max_rho(loading))
+        risk = np.where(np.isnan(rho).all(axis=1), np.nan, rows_max_rho(rho))
         result.risk[idx], result.losses[idx], result.supported[idx] = risk[: idx.size], losses[: idx.size], True
         result.supported[idx] &= ~np.isnan(risk[: idx.size])
         contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # a line the row loses anyway

@@ -100,7 +100,6 @@ class Evaluator:
     best_action: Any = None
     last_obs: Any = None
     overtime_left: bool = True
-    overflow_weight: float = 0.0  # config ``overflow_weight`` (``risk.overflowing``)
 
     def start_step(self, stress: Any = None) -> None:
         """Forget the previous step's best candidate, restart the step's budget, set this step's stress test."""
@@ -146,8 +145,7 @@ class Evaluator:
         self.last_obs = None if result is None else result[0]
         if result is None or result[1] or rejected(result[2]):
             return None
-        counter = getattr(obs, "timestep_protection_engaged", obs.timestep_overflow)
-        own = risk.max_rho(risk.overflowing(result[0].rho, counter, self.overflow_weight))
+        own = risk.max_rho(result[0].rho)
         if not math.isfinite(own):
             return None
         if math.isnan(maintenance) and self.stress is not None:

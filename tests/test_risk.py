@@ -48,12 +48,3 @@ def test_pick_lowest_risk_then_losses_then_first():
     assert risk.pick([0.8, 0.7, 0.7], [math.nan, math.nan, math.nan], None, 0.0) == 1
     assert risk.pick([0.80, 0.81, 0.9], [30.0, 20.0, 10.0], None, 0.02) == 1
     assert risk.pick([], [], None, 0.0) is None
-
-
-def test_overflowing_weighs_only_the_overloaded_lines_by_their_counters():
-    rho, counter = np.array([[1.01, 0.99, 1.05], [0.5, 1.2, np.nan]]), np.array([2, 3, 0])
-    assert risk.overflowing(rho, counter, 0.1) == pytest.approx(np.array([[1.21, 0.99, 1.05], [0.5, 1.5, np.nan]]),
-                                                                 nan_ok=True)  # fmt: skip
-    # the line two steps over its limit at 1.01 is worse than a fresh overload at 1.05; weight 0 is max rho itself
-    assert risk.rows_max_rho(risk.overflowing(rho, counter, 0.1))[0] == pytest.approx(1.21)
-    np.testing.assert_array_equal(risk.overflowing(rho, counter, 0.0), rho)
