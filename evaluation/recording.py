@@ -79,7 +79,6 @@ def episode_stats(episode: dict, highres_calls: int) -> dict:
     ms = np.asarray(episode["act_seconds"]) * 1000.0
     steps, counters = max(len(ms), 1), episode["counters"]
     spent = [row["budget_spent"] for row in episode["steps"] if "budget_spent" in row]
-    ahead = [row["lookahead"] for row in episode["steps"] if "lookahead" in row]
     n_simulate = highres_calls if counters["n_simulate"] is None else counters["n_simulate"]
     n_screened = counters["n_screened"]
     return {
@@ -89,8 +88,6 @@ def episode_stats(episode: dict, highres_calls: int) -> dict:
         "n_fallbacks": counters["n_fallbacks"],
         "n_exceptions": counters["n_exceptions"],
         "budget_spent_steps": sum(bool(s) for s in spent) if spent else None,
-        "planned_steps": sum(a == "prepared" for a in ahead) if ahead else None,
-        "kept_steps": sum(a == "kept" for a in ahead) if ahead else None,
         "first_traceback": episode["first_traceback"],
         "act_p50_ms": float(np.percentile(ms, 50)) if len(ms) else 0.0,
         "act_p99_ms": float(np.percentile(ms, 99)) if len(ms) else 0.0,

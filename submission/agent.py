@@ -27,7 +27,6 @@ import numpy as np
 from grid2op.Agent import BaseAgent
 
 from .actions import ActionTable
-from .lookahead import Horizon, Threat
 from .pipeline import Pipeline, Settings
 from .policy import MLPPolicy, TableOrderPolicy
 from .scorer import NullScorer, ScreenScorer
@@ -60,7 +59,6 @@ class SASAgent(BaseAgent):
             None means no limit.
         screen: a :class:`submission.screen.Screen` over ``table`` when config ``"screen"`` is on and
             lightsim2grid is usable; None: the scorer models nothing and every candidate is simulated.
-        threat: the environment's opponent (``lookahead.Threat.from_env``), weighed by the look-ahead.
     """
 
     def __init__(
@@ -71,7 +69,6 @@ class SASAgent(BaseAgent):
         config: dict,
         simulate_limits: tuple[int | None, int | None] = (None, None),
         screen: Any = None,
-        threat: Threat | None = None,
     ) -> None:
         super().__init__(action_space)
         self.table, self.screen = table, screen
@@ -81,10 +78,7 @@ class SASAgent(BaseAgent):
         ms, rows = float(config["max_ms_per_step"]), config["max_rows_per_step"]
         self.evaluate = Evaluator(Budget(min(caps) if caps else None, ms, max_rows=rows))
         scorer = NullScorer() if screen is None else ScreenScorer(screen)
-        horizon = None
-        if self.settings.lookahead_horizon is not None and screen is not None:
-            horizon = Horizon(self.settings.lookahead_horizon, int(screen.allowed_steps or 0), threat)
-        self.pipeline = Pipeline(action_space, table, policy, self.settings, scorer, self.evaluate, horizon)
+        self.pipeline = Pipeline(action_space, table, policy, self.settings, scorer, self.evaluate)
         self.do_nothing = action_space({})
         self.rng = np.random.default_rng(0)
         self.reset(None)
@@ -101,7 +95,7 @@ class SASAgent(BaseAgent):
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:
         """Start of an episode: clear the per-episode counters and records."""
-        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = self.pipeline.n_kept = 0
+        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = 0
         self.n_act_exceptions = 0
         self.act_traceback: str | None = None
         ev = self.evaluate
@@ -119,7 +113,7 @@ class SASAgent(BaseAgent):
     def act(self, observation: Any, reward: float, done: bool = False) -> Any:
         start = time.perf_counter()
         calls_before = self.evaluate.n_simulate
-        self.pipeline.step_screened, self.pipeline.step_lookahead = 0, None  # this step's, even if act() raises
+        self.pipeline.step_screened = 0  # this step's, even if act() raises
         self.evaluate.start_step()
         try:
             action, label, after = self._decide(observation)
@@ -177,7 +171,6 @@ class SASAgent(BaseAgent):
             "risk_after": None if after is None or not math.isfinite(after) else float(after),
             "act_ms": seconds * 1000.0,
             "budget_spent": bool(self.evaluate.exhausted),
-            "lookahead": self.pipeline.step_lookahead,
         }
 
     # -- per-episode counters -----------------------------------------------------------------------------------

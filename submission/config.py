@@ -109,11 +109,6 @@ SCHEMA: dict[str, Key] = {
     "shift_confirm": Key(
         None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
     ),
-    "lookahead_horizon": Key(
-        None, _integer(1, 10_000, none=True), "look-ahead steps: value = expected steps survived (null: off)"
-    ),
-    "lookahead_k": Key(20, _integer(0, 100_000), "look-ahead, quiet step: top-K topologies weighed against attacks"),
-    "lookahead_rho": Key(0.9, _number(0.0, 10.0), "look-ahead: quiet steps from this max rho weighed against attacks"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
     "max_rows_per_step": Key(None, _integer(1, 10_000_000, none=True), "screened rows per step at most"),
     "max_ms_per_step": Key(1000.0, _number(1.0, 60_000.0), "wall-clock budget of one act() in ms (the safety net)"),

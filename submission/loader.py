@@ -13,7 +13,6 @@ from typing import Any
 from .actions import ActionTable
 from .agent import SASAgent
 from .config import ModelError, validate_config
-from .lookahead import Threat
 from .policy import build_policy
 from .screen import Screen
 from .signature import grid_signature
@@ -73,14 +72,11 @@ def check_manifest(model_dir: Path) -> dict:
     return manifest
 
 
-def load_agent(
-    action_space: Any, model_dir: Path, overrides: dict | None = None, parameters: Any = None, threat: Any = None
-) -> SASAgent:
+def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None, parameters: Any = None) -> SASAgent:
     """Build the agent from one model folder; ``overrides`` replace config keys (e.g. ``{"k": 10}``).
 
     ``parameters`` are the environment's grid2op Parameters: their ``MAX_SIMULATE_PER_STEP`` and
-    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget; ``threat`` is its opponent
-    (``lookahead.Threat.from_env``), which the look-ahead weighs.
+    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget.
     """
     model_dir = Path(model_dir)
     path = model_dir / "config.json"
@@ -91,11 +87,10 @@ def load_agent(
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
     screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
-    return SASAgent(action_space, table, policy, config, limits, screen, threat)
+    return SASAgent(action_space, table, policy, config, limits, screen)
 
 
 def make_agent(env: Any, this_directory_path: str | Path) -> SASAgent:
     """Codalab's entry point: the SAS agent for the grid of ``env``, every file of its model checked."""
     model = find_model(env.action_space, Path(this_directory_path))
-    threat = Threat.from_env(env)
-    return load_agent(env.action_space, model, parameters=getattr(env, "parameters", None), threat=threat)
+    return load_agent(env.action_space, model, parameters=getattr(env, "parameters", None))

@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from . import redispatch, risk, rules
-from .lookahead import Horizon
 from .policy import top_k
 from .scorer import Candidate, Scored
 from .search import Confirmed, Evaluator, SearchResult, confirm
@@ -38,9 +37,6 @@ class Settings:
     revert_loss_margin: float | None
     loss_topology_gain: float | None
     shift_confirm: int | None
-    lookahead_horizon: int | None
-    lookahead_k: int
-    lookahead_rho: float
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -52,7 +48,6 @@ class Settings:
             float(config["revert_rho"]), int(config["maintenance_horizon"]), bool(config["redispatch"]),
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
-            maybe("lookahead_horizon", int), int(config["lookahead_k"]), float(config["lookahead_rho"]),
         )  # fmt: skip
 
 
@@ -92,13 +87,9 @@ class Pipeline:
         settings: Settings,
         scorer: Any,
         evaluate: Evaluator,
-        horizon: Horizon | None = None,
     ) -> None:
         self.space, self.table, self.policy, self.settings = action_space, table, policy, settings
-        self.scorer, self.evaluate, self.horizon = scorer, evaluate, horizon
-        self.n_kept = 0  # steps whose corrective action the look-ahead judged worse than do-nothing
-        self.step_lookahead: str | None = None  # what the look-ahead decided this step: "prepared", "kept" or None
-        self._held: tuple = (None, -1)  # (grid state, step) of the last preparation that found nothing better
+        self.scorer, self.evaluate = scorer, evaluate
         self.do_nothing = action_space({})
         self.n_screened = self.step_screened = 0
 
@@ -133,8 +124,6 @@ class Pipeline:
         threshold for the last three)."""
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
-        if found is None and self.horizon is not None and float(np.nanmax(obs.rho)) >= s.lookahead_rho:
-            found = self._prepare(step)
         if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
             found = self._revert(step)
             if found is None and s.redispatch:
@@ -171,68 +160,6 @@ class Pipeline:
         table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
         return self._confirm(step, table, s.revert_rho, keep=keep).best
 
-    def _prepare(self, step: Step) -> SearchResult | None:
-        """The look-ahead on a quiet step: when do-nothing would not survive the horizon (a likely attack splits
-        the grid, or leaves overloads that cascade), the revert or top-``lookahead_k`` table topology of the best
-        look-ahead value, if that beats do-nothing's and the grid stays below the threshold."""
-        s, dn, obs = self.settings, [Candidate("do-nothing", self.do_nothing)], step.obs
-        # a search that found nothing better holds while the topology does, for the horizon at most
-        held = (np.asarray(obs.topo_vect).tobytes(), np.asarray(obs.line_status).tobytes())
-        if self._held[0] == held and 0 <= int(obs.current_step) - self._held[1] < self.horizon.steps:
-            return None
-        before = self._values(step, dn)
-        if before is None or not np.isfinite(before[0]) or before[0] >= self.horizon.steps - 1e-9:
-            return None
-        reverts = [Candidate(label, action) for label, action in rules.reverts(step.obs, self.space)]
-        table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.lookahead_k))
-        candidates = reverts + table
-        values = self._values(step, candidates) if candidates else None
-        if values is None:
-            return None
-        better = np.flatnonzero(np.isfinite(values) & (values > before[0] + 1e-9))
-        if better.size == 0:
-            self._held = (held, int(obs.current_step))
-        if better.size == 0 or self.evaluate.exhausted:
-            return None
-        candidates, values = [candidates[i] for i in better], values[better]
-        scored = self._score(step.obs, candidates, step.due, step.next_dispatch)
-        found = confirm(
-            step.obs, candidates, scored, self.evaluate, s.rho_threshold, s.n_confirm, 0, s.loss_margin, values
-        ).best
-        self.step_lookahead = None if found is None else "prepared"
-        return found
-
-    def _values(self, step: Step, candidates: list[Candidate], approximate: bool = False) -> np.ndarray | None:
-        """Each candidate's look-ahead value (expected steps survived in the horizon; NaN: not modelled), or None
-        when the scorer cannot look ahead."""
-        if self._rows_spent():
-            return None
-        lines, odds = self.horizon.lines(step.obs)
-        found = self.scorer.look_ahead(
-            step.obs, candidates, lines, next_dispatch=step.next_dispatch, approximate_redispatch=approximate
-        )
-        if found is None:
-            return None
-        (first, settled, first_attacked, settled_attacked), rows = found
-        self._count(rows)
-        h = self.horizon
-        return risk.expected_survival(
-            first, settled, first_attacked, settled_attacked, odds, h.attack_chance(), h.steps, h.allowed
-        )
-
-    def _no_harm(self, step: Step, found: SearchResult | None) -> SearchResult | None:
-        """Do no harm: ``found`` is played only when its look-ahead value is at least do-nothing's (or cannot be
-        told); else do-nothing, counted in ``n_kept``."""
-        if found is None or self.horizon is None or step.do_nothing is None:
-            return found
-        pair = [Candidate("do-nothing", self.do_nothing), Candidate(found.label, found.action)]
-        values = self._values(step, pair, approximate=True)
-        if values is None or not np.all(np.isfinite(values)) or values[1] >= values[0] - 1e-9:
-            return found
-        self.n_kept += 1
-        self.step_lookahead = "kept"
-        return None
-
     # -- a step that needs action: the action set, the rest of the table, generation shifts -------------------------
     def risk_step(self, step: Step) -> SearchResult | None:
         """Reconnections and the policy's top-K scored, the best confirmed (rows the scorer cannot model are
@@ -257,7 +184,7 @@ class Pipeline:
             ranked_only = s.shift_confirm is not None and not lost and step.next_dispatch is not None
             approximate = lost or s.shift_confirm is not None
             found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
-        return self._no_harm(step, found)
+        return found
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model

@@ -6,8 +6,7 @@ for maintenance within the horizon, the risk is the worse of that and the max rh
 (a topology that only holds while they are in service loses); a loss that ends the game counts
 :data:`GAME_OVER_CONTINGENCY`: worse than any loading a grid survives, but finite, so that a candidate surviving
 it always wins and two that do not still compare by their own loading. Between candidates within a margin of the
-lowest risk, the lower Joule losses win (the score pays for them). With the look-ahead, the expected number of
-steps survived within the horizon comes before all of that (:func:`expected_survival`).
+lowest risk, the lower Joule losses win (the score pays for them).
 """
 
 from __future__ import annotations
@@ -59,52 +58,18 @@ def combined(own: float, maintenance_risk: float) -> float:
     return float(own) if math.isnan(maintenance_risk) else float(max(own, maintenance_risk))
 
 
-def expected_survival(
-    first: np.ndarray,
-    settled: np.ndarray,
-    first_attacked: np.ndarray,
-    settled_attacked: np.ndarray,
-    odds: np.ndarray,
-    chance: float,
-    steps: int,
-    allowed: int,
-) -> np.ndarray:
-    """Per candidate, the expected number of steps the grid survives within ``steps`` (``submission/lookahead.py``).
-
-    ``first``: its max rho at t+1 (inf: game over); ``settled``: once every overload has lasted until the
-    protections trip it (inf: that ends the game); ``*_attacked``: the same after losing each attackable line
-    (candidates x lines), weighted by ``odds`` (summing to 1) with ``chance`` the odds of an attack within the
-    horizon. A scenario survived counts ``steps``; one the cascade ends counts the ``allowed`` steps an overload
-    may last (0 when the first power flow already ends the game). NaN where a candidate was not modelled."""
-
-    def survived(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        dead = np.where(np.isfinite(a), float(min(allowed, steps)), 0.0)
-        return np.where(np.isnan(a) | np.isnan(b), np.nan, np.where(np.isfinite(b), float(steps), dead))
-
-    value = survived(np.asarray(first, np.float64), np.asarray(settled, np.float64))
-    if odds.size and chance > 0:
-        attacked = survived(np.asarray(first_attacked, np.float64), np.asarray(settled_attacked, np.float64))
-        value = (1.0 - chance) * value + chance * (attacked @ np.asarray(odds, np.float64))
-    return value
-
-
 def pick(
     risks: list[float],
     losses: list[float],
     baseline: float | None,
     loss_margin: float,
-    values: list[float] | None = None,
 ) -> int | None:
     """The index of the winner among confirmed candidates: only those beating ``baseline`` (None: any) compete;
-    with look-ahead ``values`` (higher is better), only those of the best value; among them, within
-    ``loss_margin`` of the lowest risk, the lowest losses (NaN: unknown, last), then the lowest risk, then the
-    first. None when none beats the baseline."""
+    among them, within ``loss_margin`` of the lowest risk, the lowest losses (NaN: unknown, last), then the lowest
+    risk, then the first. None when none beats the baseline."""
     alive = [i for i, r in enumerate(risks) if baseline is None or r < baseline]
     if not alive:
         return None
-    if values is not None:
-        top = max(values[i] for i in alive)
-        alive = [i for i in alive if values[i] >= top]
     best = min(risks[i] for i in alive)
     near = [i for i in alive if risks[i] <= best + loss_margin]
     return min(near, key=lambda i: (math.inf if math.isnan(losses[i]) else losses[i], risks[i], i))

@@ -52,13 +52,10 @@ def _rows(candidates: list[Candidate]) -> tuple[list, list]:
 
 
 class NullScorer:
-    """Models nothing: every candidate is unknown and goes to ``obs.simulate``; no look-ahead."""
+    """Models nothing: every candidate is unknown and goes to ``obs.simulate``."""
 
     def score(self, obs: Any, candidates: list[Candidate], due: list[int], **_: Any) -> tuple[Scored, int]:
         return Scored.unknown(len(candidates)), 0
-
-    def look_ahead(self, obs: Any, candidates: list[Candidate], lines: list[int], **_: Any) -> None:
-        return None
 
 
 class ScreenScorer:
@@ -86,23 +83,3 @@ class ScreenScorer:
         # runs simulate's stress test for them (``maint`` stays NaN)
         value = np.where(result.supported, np.fmax(result.risk, maint), np.nan)
         return Scored(value, np.asarray(result.losses, np.float64), maint), int(result.n_rows)
-
-    def look_ahead(
-        self,
-        obs: Any,
-        candidates: list[Candidate],
-        lines: list[int],
-        next_dispatch: np.ndarray | None = None,
-        approximate_redispatch: bool = False,
-    ) -> tuple[tuple[np.ndarray, ...], int]:
-        """What ``submission/lookahead.py`` needs of ``candidates``: their max rho at t+1 and once the overloads
-        have settled, without and after losing each of ``lines`` (candidates x lines), NaN where not modelled;
-        and the rows power-flowed."""
-        kw = dict(next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch)
-        rows = _rows(candidates)
-        first = self.screen.score(obs, *rows, lines, **kw)
-        settled = self.screen.score(obs, *rows, lines, persisted=True, **kw)
-        arrays = []
-        for result in (first, settled):
-            arrays += [np.where(result.supported, result.risk, np.nan), result.contingency_risk]
-        return (arrays[0], arrays[2], arrays[1], arrays[3]), int(first.n_rows + settled.n_rows)

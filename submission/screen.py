@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 
@@ -71,8 +71,6 @@ class Screen:
             float(p.SOFT_OVERFLOW_THRESHOLD), float(p.HARD_OVERFLOW_THRESHOLD), int(p.NB_TIMESTEP_OVERFLOW_ALLOWED)
         )  # fmt: skip
         self._flows = Sweeper(ls, cls, protections)
-        #: steps a line may stay above the soft threshold before it trips (None: protections not modelled)
-        self.allowed_steps = None if protections is None else protections[2]
         self._sim, self._slack_pos = None, np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
         self._seen: tuple = (None, -2)  # class and step of the last observation seen
@@ -146,7 +144,6 @@ class Screen:
         contingencies: Sequence[int] = (),
         next_dispatch: np.ndarray | None = None,
         approximate_redispatch: bool = False,
-        persisted: bool = False,
     ) -> ScreenResult:
         """Screen ``actions`` from ``obs`` on the next step's forecast injections; never raises for a bad row.
 
@@ -161,9 +158,6 @@ class Screen:
             approximate_redispatch: model a redispatch shift while a dispatch already runs as if grid2op played
                 it as asked (its optimiser spreads it over other generators: rho off by 1e-3 to 5e-3); good enough
                 to rank shifts that simulate then confirms. Off, such rows are unsupported.
-            persisted: the loading once the next step's overloads have lasted until the protections trip them
-                (every line above the soft threshold out, solved again until nothing trips: what the grid comes to
-                if nobody acts; ``submission/lookahead.py``); inf when that ends the game.
         """
         n, lines = len(actions), [int(c) for c in contingencies]
         if any(not 0 <= c < len(obs.line_status) for c in lines):
@@ -177,8 +171,6 @@ class Screen:
             self.observe(obs)
             index = [None] * n if table_index is None else table_index
             rows = [self.convert(a) if t is None else self._table[int(t)] for a, t in zip(actions, index, strict=True)]
-            if persisted and self.allowed_steps is not None:
-                state = replace(state, counter=np.full_like(state.counter, self.allowed_steps))
             return self._run(state, [self._prepare(state, r) for r in rows], lines)
         except Exception as exc:  # the screen only ranks: a failure sends every row to obs.simulate
             logger.warning("screen: cannot screen this observation (%r); every row goes to simulate", exc)

@@ -201,21 +201,14 @@ def confirm(
     n_confirm: int,
     first_k: int,
     loss_margin: float = 0.0,
-    values: np.ndarray | None = None,
 ) -> Confirmed:
     """Simulate the ``n_confirm`` best-scored candidates (except those the scorer shows losing to ``baseline`` by
     :data:`SCREEN_SKIP_MARGIN` or more), then the rows the scorer could not model among the first ``first_k``, in
     order; the winner is :func:`submission.risk.pick`'s among those that beat ``baseline`` (None: do-nothing ends
-    the game, any valid candidate may win), the scored losses breaking near-ties within ``loss_margin``. With
-    look-ahead ``values`` (higher is better; NaN: unknown, not simulated), the best values are simulated and win
-    first, the risk ranking them within a value."""
+    the game, any valid candidate may win), the scored losses breaking near-ties within ``loss_margin``."""
     value = scored.risk
-    if values is None:
-        modelled = np.flatnonzero(np.isfinite(value))
-        order = modelled[np.argsort(value[modelled], kind="stable")][: max(0, n_confirm)]
-    else:
-        modelled = np.flatnonzero(np.isfinite(value) & np.isfinite(values))
-        order = modelled[np.lexsort((value[modelled], -values[modelled]))][: max(0, n_confirm)]
+    modelled = np.flatnonzero(np.isfinite(value))
+    order = modelled[np.argsort(value[modelled], kind="stable")][: max(0, n_confirm)]
     if baseline is not None:  # what the scorer already shows losing to the baseline is not simulated
         order = order[value[order] < baseline + SCREEN_SKIP_MARGIN]
     unmodelled = [i for i in range(min(first_k, len(candidates))) if np.isnan(value[i])]
@@ -229,8 +222,7 @@ def confirm(
         if evaluate.exhausted:
             break
     losses = [float(scored.losses[i]) if np.isfinite(scored.losses[i]) else math.nan for i in tried]
-    ahead = None if values is None else [float(values[i]) for i in tried]
-    won = risk.pick([float(confirmed[i]) for i in tried], losses, baseline, loss_margin, ahead)
+    won = risk.pick([float(confirmed[i]) for i in tried], losses, baseline, loss_margin)
     if won is None:
         return Confirmed(None, confirmed, scored)
     i = tried[won]

@@ -77,8 +77,6 @@ def test_json_has_every_promised_field(shipped_run: dict) -> None:
         assert isinstance(summary[key], float)
     assert summary["total_fallbacks"] == sum(e["n_fallbacks"] for e in report["episodes"])
     assert summary["total_budget_spent_steps"] == sum(e["budget_spent_steps"] for e in report["episodes"])
-    # the look-ahead's decisions (off in this config: no step planned or kept back)
-    assert summary["total_planned_steps"] == summary["total_kept_steps"] == 0
 
 
 def test_plot_is_written(shipped_run: dict) -> None:

@@ -148,17 +148,6 @@ def test_steps_whose_budget_ran_out_are_counted():
     assert episode_stats(episode, 0)["budget_spent_steps"] is None
 
 
-def test_the_look_ahead_s_steps_are_counted():
-    """Steps the look-ahead prepared (played a topology on a quiet step) or kept back (do no harm)."""
-    episode = {"act_seconds": [0.001] * 4, "counters": dict.fromkeys(COUNTERS, 0), "first_traceback": None}
-    marks = ["prepared", None, "kept", "prepared"]
-    episode["steps"] = [{"step": t, "lookahead": m} for t, m in enumerate(marks)]
-    stats = episode_stats(episode, 0)
-    assert stats["planned_steps"] == 2 and stats["kept_steps"] == 1
-    episode["steps"] = [{"step": t} for t in range(4)]
-    assert episode_stats(episode, 0)["planned_steps"] is None
-
-
 def test_step_file_is_strict_json(tmp_path: Path) -> None:
     """A predicted game over (infinite risk) is written as null: the file parses without NaN/Infinity."""
     rows = [{"step": 0, "risk_after": None}, {"step": 1, "risk_after": 0.5}]

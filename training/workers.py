@@ -36,7 +36,6 @@ import numpy as np
 
 from submission.config import validate_config
 from submission.loader import load_agent, read_config
-from submission.lookahead import Threat
 from submission.policy import MLPPolicy
 from training.episodes import EpisodeSpec, first_critical_step, reset
 from training.es import SharedNoiseTable
@@ -108,8 +107,7 @@ class RolloutWorker:
         self.drawn_envs = None if self.drawn_env is None else mixes(self.drawn_env)
         first = next(iter(self.envs.values()))
         self.config = rollout_config(model_dir, overrides)
-        threat = Threat.from_env(first)  # the opponent the shipped agent weighs, as make_agent reads it
-        self.agent = load_agent(first.action_space, model_dir, overrides, parameters=first.parameters, threat=threat)
+        self.agent = load_agent(first.action_space, model_dir, overrides, parameters=first.parameters)
         self.budget_ms = self.agent.evaluate.budget.max_ms  # the shipped budget, only counted against here
         self.agent.evaluate.budget.max_ms = None  # a pure function of the task, whatever the machine's load
         self.template = {k: np.asarray(v) for k, v in template.items()}

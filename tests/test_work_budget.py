@@ -1,0 +1,44 @@
+"""The step's budget in work (simulate calls, screened rows): with it binding and the time limit only the safety
+net, a step's decisions are a function of the observation alone, whatever the machine's speed."""
+
+import time
+
+from helpers import MODELS, env
+
+from submission.loader import load_agent
+from submission.search import Budget
+
+TRACK1 = "l2rpn_neurips_2020_track1"
+
+
+def test_a_work_budget_makes_decisions_independent_of_the_clock(monkeypatch):
+    """The same states give the same decisions on a clock ten times slower (a machine ten times slower)."""
+    e = env(TRACK1)  # the time limit only as the safety net, far above what the work limits let a step cost
+    work = {"max_simulate_per_step": 4, "max_rows_per_step": 400, "max_ms_per_step": 30000.0}
+
+    def labels(slow):
+        agent = load_agent(e.action_space, MODELS / TRACK1, work, parameters=e.parameters)
+        e.set_id(1)
+        obs = e.reset(seed=0)
+        agent.reset(obs)
+        for _ in range(190):  # do-nothing up to the critical moment of this episode (max rho 0.95 at step 195)
+            obs, *_ = e.step(e.action_space({}))
+        if slow:
+            real, start = time.perf_counter, time.perf_counter()
+            monkeypatch.setattr(time, "perf_counter", lambda: start + 10.0 * (real() - start))
+        chosen = []
+        for _ in range(12):
+            action = agent.act(obs, 0.0, False)
+            record = agent.step_records[-1]
+            chosen.append((agent.last_label, record["n_simulate"], record["n_screened"], record["budget_spent"]))
+            obs, _, done, _ = e.step(action)
+            if done:
+                break
+        monkeypatch.undo()
+        return chosen, agent
+
+    fast, agent = labels(False)
+    slow, _ = labels(True)
+    assert fast == slow
+    assert any(spent for *_, spent in fast)  # the work budget bound
+    assert isinstance(agent.evaluate.budget, Budget) and agent.evaluate.budget.max_rows == 400
