@@ -153,11 +153,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not all((args.logs / who).is_dir() for who in PLAYERS):
             raise UserError(f"{args.logs} is not an evaluate.py --logs seed folder (needs {' and '.join(PLAYERS)}/)")
-        seed = args.seed
+        seed, named = args.seed, args.logs.name.removeprefix("seed_")
         if seed is None:
-            if not args.logs.name.removeprefix("seed_").isdigit():
+            if not named.isdigit():
                 raise UserError(f"no seed in the folder name {args.logs.name!r} (seed_S): give --seed")
-            seed = int(args.logs.name.removeprefix("seed_"))
+            seed = int(named)
         result = compare(args.env, args.logs, seed, Path(args.submission), args.max_step)
     except (UserError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -46,11 +46,6 @@ class Scored:
         return Scored(self.risk[keep], self.losses[keep], self.maint[keep])
 
 
-def _rows(candidates: list[Candidate]) -> tuple[list, list]:
-    """The screen's inputs for ``candidates``: their actions and table indices."""
-    return [c.action for c in candidates], [c.table_index for c in candidates]
-
-
 class NullScorer:
     """Models nothing: every candidate is unknown and goes to ``obs.simulate``."""
 
@@ -75,8 +70,9 @@ class ScreenScorer:
         """(what the screen says of ``candidates``, rows power-flowed). ``due``: the lines due for maintenance;
         ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a dispatch runs;
         ``approximate_redispatch``: rank shifts under a running dispatch as if grid2op played them as asked."""
+        actions, table_index = [c.action for c in candidates], [c.table_index for c in candidates]
         result = self.screen.score(
-            obs, *_rows(candidates), due, next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch
+            obs, actions, table_index, due, next_dispatch=next_dispatch, approximate_redispatch=approximate_redispatch
         )
         maint = risk.maintenance(result.contingency_risk)
         # a modelled row whose maintenance losses were not all modelled is ranked on its own max rho; confirming it
