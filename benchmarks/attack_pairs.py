@@ -1,18 +1,33 @@
-"""Could two topologies in a row have saved a lost episode? The best single table action and the best pair.
+"""Could topologies have saved a lost episode? The best single table action and the best pair, after the attack
+and before it.
 
-Replays the shipped agent on one evaluation episode (the env seeded as grid2op's Runner seeds it) up to a step,
-typically the step an attack overloads the grid, then screens (``submission/screen.py``, the step's forecast
+Replays the shipped agent on one episode (the env seeded as grid2op's Runner seeds it; without the act time limit,
+so that every replay is the same episode, as an evaluation whose steps never ran out of time played it) up to a
+step, typically the step an attack overloads the grid, then screens (``submission/screen.py``, the step's forecast
 injections, the protections modelled) every table action the rules allow and every pair of them on two different
 substations (the first of the pair among the ``--firsts`` best singles), and prints the best of each. A pair is
 what two steps of the search could play, one substation a step, both judged here on the same forecast.
 
+With ``--contingency LINE`` the candidates are judged *before* an attack: each is screened also after losing LINE,
+and ranked by that loading among those that keep the grid itself below ``--quiet-rho`` (what a topology prepared
+on a quiet step would leave the attack).
+
+With ``--lost`` the same two questions are asked of every lost episode in ``evaluate.py --json`` files: the
+episode is replayed to find the attack that began at most ``--within`` steps before its end, then screened at the
+step before that attack (``--contingency`` on the attacked line: prepared) and at the attack's first step (the
+correction), one markdown row an episode.
+
     python benchmarks/attack_pairs.py --seed 5 --scenario 1 --step 756
+    python benchmarks/attack_pairs.py --seed 5 --scenario 1 --step 755 --contingency 62_63_160
+    python benchmarks/attack_pairs.py --lost runs/val/t1_*.json          # validation episodes (seeds >= 10000)
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +38,7 @@ if str(ROOT) not in sys.path:
 
 from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
+from submission.pipeline import _dispatching  # noqa: E402
 from submission.rules import table_candidates  # noqa: E402
 from training.scenarios import make_env  # noqa: E402
 
@@ -31,15 +47,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="l2rpn_neurips_2020_track1", help="dataset (default: %(default)s)")
     p.add_argument("--submission", default=str(ROOT / "submission"), help="submission folder (default: the repo's)")
-    p.add_argument("--seed", type=int, required=True, help="env and agent seed of the episode (evaluation: 0-99)")
-    p.add_argument("--scenario", type=int, required=True, help="time series id (evaluate.py: episode index mod 2)")
-    p.add_argument("--step", type=int, required=True, help="replay the agent up to this step, then screen")
+    p.add_argument("--seed", type=int, help="env and agent seed of the episode (evaluation: 0-99)")
+    p.add_argument("--scenario", help="time series id or name (evaluate.py: episode index mod 2)")
+    p.add_argument("--step", type=int, help="replay the agent up to this step, then screen")
+    p.add_argument("--contingency", help="judge every candidate after also losing this line (before an attack)")
+    p.add_argument("--lost", nargs="+", type=Path, help="evaluate.py --json files: every lost episode in them")
+    p.add_argument("--within", type=int, default=12, help="--lost: the attack began this close to the end")
+    p.add_argument("--quiet-rho", type=float, default=0.95, help="--contingency: the grid itself stays below this")
     p.add_argument("--firsts", type=int, default=40, help="best singles that open a pair (default: %(default)s)")
     p.add_argument("--show", type=int, default=5, help="best singles and pairs printed (default: %(default)s)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    if args.lost is None and (args.seed is None or args.scenario is None or args.step is None):
+        p.error("give --seed, --scenario and --step (one episode), or --lost FILES")
+    return args
 
 
-def replay(env, agent, seed: int, scenario: int, step: int):
+def _scenario(value: str) -> int | str:
+    return int(value) if value.isdigit() else value
+
+
+def replay(env, agent, seed: int, scenario: int | str, step: int):
     """The observation at ``step`` of the episode, played by ``agent`` as grid2op's Runner plays it."""
     obs = env.reset(seed=seed, options={"time serie id": scenario})
     agent.seed(seed)
@@ -52,40 +79,137 @@ def replay(env, agent, seed: int, scenario: int, step: int):
     return obs
 
 
-def main(argv: list[str] | None = None) -> None:
-    args = parse_args(argv)
-    try:
-        check_seeds([args.seed])
-    except UserError as exc:
-        raise SystemExit(f"--seed: {exc}") from None
-    env = make_env(args.env)
-    agent = make_agent(env, args.submission)
-    if agent.screen is None:
-        raise SystemExit("the screen is off or lightsim2grid is unusable: nothing to screen with")
-    obs = replay(env, agent, args.seed, args.scenario, args.step)
+def attacks(env, agent, seed: int, scenario: int | str) -> tuple[int, list[tuple[int, str]]]:
+    """(the step the episode ends, [(first step of an attack, line)]) of the agent's whole episode."""
+    obs = env.reset(seed=seed, options={"time serie id": scenario})
+    agent.seed(seed)
+    agent.reset(obs)
+    reward, done, found, running = 0.0, False, [], None
+    while not done:
+        obs, reward, done, info = env.step(agent.act(obs, reward, done))
+        attacked = info.get("opponent_attack_line")
+        line = None if attacked is None or not np.any(attacked) else str(env.name_line[int(np.argmax(attacked))])
+        if line is not None and line != running:
+            found.append((int(obs.current_step), line))
+        running = line
+    return int(obs.current_step), found
+
+
+@dataclass
+class Best:
+    """What the screen says of one step's candidates: do-nothing, the best single, the best pair."""
+
+    do_nothing: float
+    single: tuple[str, float]
+    pair: tuple[str, float]
+    n_singles: int
+    n_pairs: int
+    pairs_below: tuple[int, int]  # pairs below 1.0 and below 1.1
+
+
+def screen_step(agent, env, obs, contingency: str | None, quiet_rho: float, firsts: int) -> tuple[Best, list]:
+    """The best single table action and pair at ``obs`` (with ``contingency``: judged after also losing that
+    line, among those that keep the grid itself below ``quiet_rho``), and every pair ranked, best first."""
+    lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+    next_dispatch = None
+    if _dispatching(obs):  # the next step's setpoints are grid2op's optimiser's: do-nothing's simulation tells them
+        next_dispatch = np.asarray(obs.simulate(env.action_space({}))[0].actual_dispatch, dtype=np.float64)
+
+    def risk(actions: list) -> np.ndarray:
+        result = agent.screen.score(obs, actions, contingencies=lines, next_dispatch=next_dispatch)
+        value = result.risk if not lines else np.where(result.risk < quiet_rho, result.contingency_risk[:, 0], np.inf)
+        return np.where(np.isfinite(value), value, np.inf)
+
+    found = list(table_candidates(obs, agent.table, np.arange(len(agent.table)), env.action_space))
+    labels, actions = [label for label, _ in found], [action for _, action in found]
+    single, do_nothing = risk(actions), float(risk([env.action_space({})])[0])
+    order = np.argsort(single, kind="stable")
+    subs = [int(agent.table.sub_ids[int(label.split(":", 1)[1])]) for label in labels]  # one substation each
+    pairs, names = [], []
+    for i in order[:firsts]:
+        for j in range(len(actions)):
+            if subs[i] != subs[j] and np.isfinite(single[i]):
+                pairs.append(actions[i] + actions[j])
+                names.append(f"{labels[i]} then {labels[j]}")
+    pair = risk(pairs) if pairs else np.full(0, np.inf)
+    k = int(np.argmin(pair)) if pair.size else -1
+    best = Best(
+        do_nothing, (labels[order[0]], float(single[order[0]])) if actions else ("-", np.inf),
+        (names[k], float(pair[k])) if k >= 0 else ("-", np.inf), len(actions), len(pairs),
+        (int((pair < 1.0).sum()), int((pair < 1.1).sum())),
+    )  # fmt: skip
+    return best, sorted(zip(names, pair.tolist(), strict=True), key=lambda x: x[1])
+
+
+def one_episode(args: argparse.Namespace, env, agent) -> None:
+    obs = replay(env, agent, args.seed, _scenario(args.scenario), args.step)
     over = np.flatnonzero(obs.rho > 1.0)
     print(f"step {args.step}: max rho {obs.rho.max():.3f}; over 1: " + ", ".join(
         f"{env.name_line[i]} {obs.rho[i]:.3f}" for i in over))  # fmt: skip
-    found = list(table_candidates(obs, agent.table, np.arange(len(agent.table)), env.action_space))
-    labels, actions = [label for label, _ in found], [action for _, action in found]
-    risk = agent.screen.score(obs, actions).risk
-    risk = np.where(np.isfinite(risk), risk, np.inf)
-    do_nothing = agent.screen.score(obs, [env.action_space({})]).risk[0]
-    order = np.argsort(risk, kind="stable")
-    print(f"do-nothing {do_nothing:.3f}; {len(actions)} table actions, best: " + ", ".join(
-        f"{labels[i]} {risk[i]:.3f}" for i in order[: args.show]))  # fmt: skip
-    subs = [int(agent.table.sub_ids[int(label.split(":", 1)[1])]) for label in labels]  # one substation each
-    pairs, names = [], []
-    for i in order[: args.firsts]:
-        for j in range(len(actions)):
-            if subs[i] != subs[j]:
-                pairs.append(actions[i] + actions[j])
-                names.append(f"{labels[i]} then {labels[j]}")
-    pair_risk = agent.screen.score(obs, pairs).risk
-    pair_risk = np.where(np.isfinite(pair_risk), pair_risk, np.inf)
-    best = np.argsort(pair_risk, kind="stable")[: args.show]
-    print(f"{len(pairs)} pairs, best: " + ", ".join(f"{names[k]} {pair_risk[k]:.3f}" for k in best))
-    print(f"pairs below 1.0: {int((pair_risk < 1.0).sum())}, below 1.1: {int((pair_risk < 1.1).sum())}")
+    best, pairs = screen_step(agent, env, obs, args.contingency, args.quiet_rho, args.firsts)
+    what = "" if args.contingency is None else f" after losing {args.contingency} (the grid itself < {args.quiet_rho})"
+    print(f"do-nothing{what} {best.do_nothing:.3f}; {best.n_singles} table actions, best: "
+          f"{best.single[0]} {best.single[1]:.3f}")  # fmt: skip
+    print(f"{best.n_pairs} pairs, best: " + ", ".join(f"{name} {value:.3f}" for name, value in pairs[: args.show]))
+    print(f"pairs below 1.0: {best.pairs_below[0]}, below 1.1: {best.pairs_below[1]}")
+
+
+def lost_episodes(paths: list[Path]) -> list[dict]:
+    """The episodes of ``evaluate.py --json`` files that ended before their last step."""
+    lost = []
+    for path in paths:
+        try:
+            episodes = json.loads(path.read_text())["episodes"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SystemExit(f"{path}: not an evaluate.py --json file ({exc!r})") from None
+        lost += [e for e in episodes if e["steps"] < e["total_steps"]]
+    return lost
+
+
+def all_lost(args: argparse.Namespace, env, agent) -> None:
+    print("| seed | scenario | steps (do-nothing) | attack (step) | prepared: do-nothing, best single, best pair"
+          " | after the attack: do-nothing, best single, best pair |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
+    summary: list[tuple[float, float]] = []
+    for episode in lost_episodes(args.lost):
+        seed, scenario = int(episode["seed"]), episode["scenario"]
+        end, found = attacks(env, agent, seed, scenario)
+        near = [(step, line) for step, line in found if end - step <= args.within]
+        head = f"| {seed} | {scenario} | {end} ({episode['do_nothing_steps']}) |"
+        if not near or near[-1][0] < 1:
+            print(f"{head} none within {args.within} steps | | |", flush=True)
+            continue
+        step, line = near[-1]
+        obs = replay(env, agent, seed, scenario, step - 1)
+        before, _ = screen_step(agent, env, obs, line, args.quiet_rho, args.firsts)
+        obs, *_ = env.step(agent.act(obs, 0.0, False))
+        after, _ = screen_step(agent, env, obs, None, args.quiet_rho, args.firsts)
+        summary.append((before.pair[1], after.pair[1]))
+        print(f"{head} {line} ({step}) | {before.do_nothing:.3f}, {before.single[1]:.3f}, {before.pair[1]:.3f} | "
+              f"{after.do_nothing:.3f}, {after.single[1]:.3f}, {after.pair[1]:.3f} |", flush=True)  # fmt: skip
+    if summary:
+        prepared, corrected = np.array(summary).T
+        print(f"\n{len(summary)} episodes lost within {args.within} steps of an attack; the best pair leaves max rho"
+              f" >= 1.0 prepared in {int((prepared >= 1.0).sum())}, after the attack in"
+              f" {int((corrected >= 1.0).sum())}, both in {int(((prepared >= 1.0) & (corrected >= 1.0)).sum())};"
+              f" >= 1.1 both in {int(((prepared >= 1.1) & (corrected >= 1.1)).sum())}")  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    seeds = [args.seed] if args.lost is None else [int(e["seed"]) for e in lost_episodes(args.lost)]
+    try:
+        check_seeds(seeds)
+    except UserError as exc:
+        raise SystemExit(f"seeds: {exc}") from None
+    env = make_env(args.env)
+    agent = make_agent(env, args.submission)
+    agent.evaluate.budget.max_ms = None  # decisions by work alone: every replay of an episode plays it the same way
+    if agent.screen is None:
+        raise SystemExit("the screen is off or lightsim2grid is unusable: nothing to screen with")
+    if args.contingency is not None and args.contingency not in set(env.name_line):
+        raise SystemExit(f"--contingency {args.contingency}: no such line in {args.env}")
+    (one_episode if args.lost is None else all_lost)(args, env, agent)
 
 
 if __name__ == "__main__":

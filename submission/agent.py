@@ -94,7 +94,7 @@ class SASAgent(BaseAgent):
 
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:
-        """Start of an episode: clear the per-episode counters and records."""
+        """Start of an episode: clear the per-episode counters and records, and the screen's memory."""
         self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = 0
         self.n_act_exceptions = 0
         self.act_traceback: str | None = None
@@ -104,6 +104,8 @@ class SASAgent(BaseAgent):
         self.act_seconds: list[float] = []
         self.step_records: list[dict] = []
         self.last_label = "do-nothing"
+        if self.screen is not None:
+            self.screen.reset()  # an episode's decisions depend on it alone, not on the episodes played before
 
     def seed(self, seed: int) -> tuple:
         """The agent is deterministic; the generator is kept for the BaseAgent contract."""

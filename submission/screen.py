@@ -125,6 +125,15 @@ class Screen:
             logger.debug("screen: cannot convert %s: %r", action, exc)
             return None
 
+    def reset(self) -> None:
+        """A new episode: a new simulator (made from the episode's first observation) and no reconnection record.
+        The simulator's lightsim2grid backend keeps solver state from its last power flow; one kept from the
+        previous episode made this episode's rows differ within the solver's tolerance (V by 4.5e-12) and, where
+        two candidates tie that closely, its decisions: track-1 validation seed 50139, played by one agent twice,
+        lasted 493 steps, then 115 (a new agent: 493 each time)."""
+        self._sim, self._last_state, self._seen = None, (None, None, None), (None, -2)
+        self._last_bus[:], self._known[:] = 1, False
+
     def observe(self, obs: Any) -> None:
         """Remember each element's last bus, where grid2op reconnects a line (a record grid2op keeps private). A
         reconnection is screened only when its line was seen connected with no step missed since: call this every

@@ -216,3 +216,28 @@ def test_shift_confirm_ranks_shifts_under_a_running_dispatch_and_confirms_that_m
         result = agent.screen.score(obs, [a for _, a, _ in every], next_dispatch=dispatch, approximate_redispatch=True)
         ranked = np.isfinite(result.risk)
         assert ranked.any() and len(single) <= shift_confirm + int((~ranked).sum()) < len(every)
+
+
+def test_each_episode_screens_on_a_new_simulator():
+    """The screen's simulator (a lightsim2grid backend) keeps solver state from its last power flow; one kept from
+    an earlier episode made the next episode's rows differ within the solver's tolerance and, on near-ties, its
+    decisions (track-1 validation seed 50139: one agent played it in 493 steps, then in 115; a new agent, or
+    ``reset`` dropping the simulator, 493 each time). ``reset`` gives each episode a new simulator, and the
+    episode screens exactly as a fresh agent's does."""
+    e = env(CASE14)
+    used = load_agent(e.action_space, MODELS / CASE14, {"screen": True}, parameters=e.parameters)
+    play(used, e, 0, 30, scenario=1)
+    earlier = used.screen._sim
+    assert earlier is not None
+    e.set_id(0)
+    obs = e.reset(seed=1)
+    fresh = load_agent(e.action_space, MODELS / CASE14, {"screen": True}, parameters=e.parameters)
+    actions = [action for _, action in table_candidates(obs, fresh.table, np.arange(len(fresh.table)), e.action_space)]
+    results = []
+    for agent in (used, fresh):
+        agent.reset(obs)
+        result = agent.screen.score(obs, actions)
+        results.append(np.concatenate([result.risk, result.losses]))
+    assert used.screen._sim is not earlier
+    assert np.isfinite(results[0]).sum() > len(actions) // 2
+    np.testing.assert_array_equal(results[0], results[1])
