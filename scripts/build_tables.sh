@@ -20,6 +20,10 @@ models=submission/models
   --critical-rho 0.9 --keep 500 --workers 1 --collector-model runs/model_track1_v2_r1 --merge runs/table_track1_v2 \
   --out runs/table_track1_v2_r2 --install "$models/l2rpn_neurips_2020_track1"
 cp runs/table_track1_v2_r2/labels.npz data/labels/l2rpn_neurips_2020_track1.npz  # the committed imitation labels
+# not shipped: the table of the 50 generated training weeks (bash scripts/generate_weeks.sh), the first day of each;
+# it and its policy tie with the shipped ones on validation (docs/scenarios.md, "Retraining on generated weeks"):
+#   "$py" -m training.action_set --env data/weeks/l2rpn_neurips_2020_track1_train --episodes 50 --max-steps 288 \
+#     --budget 800 --critical-rho 0.9 --keep 500 --workers 2 --out runs/table_gen_track1 --install runs/model_gen_track1_r1
 
 "$py" -m training.action_set --env l2rpn_neurips_2020_track2 --episodes 2 --budget 1000 --critical-rho 0.9 \
   --keep 1000 --workers 2 --out runs/table_track2 --install "$models/l2rpn_neurips_2020_track2"

@@ -4,10 +4,12 @@
 # whole-folder run `evaluate.py --env FOLDER --seeds SEED_START-...` would play it; one run per week writes each
 # week's JSON as soon as it is scored, and a rerun skips the weeks already scored.
 # Usage: bash scripts/evaluate_weeks.sh FOLDER SEED_START OUT_DIR [WEEK_INDEX ...]   (default: every week)
+# SUBMISSION=DIR scores another submission folder (a candidate's copy) instead of the repo's.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 folder=${1:?generated env folder}; seed_start=${2:?first seed}; out=${3:?output folder}; shift 3
 python=${PYTHON:-.venv/bin/python}
+submission=(); [ -z "${SUBMISSION:-}" ] || submission=(--submission "$SUBMISSION")
 mapfile -t weeks < <(ls "$folder/chronics" | grep -v '^\.' | sort)
 indices=("$@")
 [ ${#indices[@]} -gt 0 ] || indices=("${!weeks[@]}")
@@ -19,7 +21,7 @@ for i in "${indices[@]}"; do
   rm -rf "$one" && mkdir -p "$one/chronics"
   find "$folder" -maxdepth 1 -type f -exec ln {} "$one/" \;
   cp -al "$folder/chronics/$week" "$one/chronics/$week"
-  "$python" evaluate.py --env "$one" --seeds $((seed_start + i)) --json "$out/$week.json.tmp" > "$out/$week.log" 2>&1
+  "$python" evaluate.py "${submission[@]}" --env "$one" --seeds $((seed_start + i)) --json "$out/$week.json.tmp" > "$out/$week.log" 2>&1
   mv "$out/$week.json.tmp" "$out/$week.json"
   rm -rf "$one"
 done

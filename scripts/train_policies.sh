@@ -45,6 +45,9 @@ models=submission/models
 # run G, the command above at K = 20, where the policy matters more (hard validation 83.62 -> 84.09, whole validation
 # 67.59 against the K = 20 warm start's 67.57; not shipped): --train-k 20 --lr 0.005 --seed 45000 --out runs/es_track1_k20
 
+# not shipped: the policy of the generated weeks' table (scripts/build_tables.sh; docs/scenarios.md, a tie):
+#   "$py" -m training.pretrain --labels runs/table_gen_track1/labels.npz --out runs/pretrain_gen_track1/weights.npz --epochs 200
+
 # ---- track 2 ----------------------------------------------------------------------------------------------------
 "$py" -m training.pretrain --labels data/labels/l2rpn_neurips_2020_track2.npz \
   --out runs/pretrain_track2/weights.npz --epochs 200
