@@ -1,0 +1,38 @@
+"""benchmarks/attack_pairs.py --lost: the attack that ended each lost episode, screened before and after it."""
+
+import json
+
+import pytest
+
+from benchmarks.attack_pairs import lost_episodes, main
+
+
+def _episodes(path, episodes):
+    path.write_text(json.dumps({"episodes": episodes}))
+    return path
+
+
+def test_lost_episodes_are_those_that_ended_early_and_a_bad_file_is_named(tmp_path):
+    good = _episodes(tmp_path / "a.json", [
+        {"seed": 7, "scenario": 1, "steps": 24, "total_steps": 864, "do_nothing_steps": 21},
+        {"seed": 2, "scenario": 0, "steps": 864, "total_steps": 864, "do_nothing_steps": 687},
+    ])  # fmt: skip
+    assert [e["seed"] for e in lost_episodes([good])] == [7]
+    bad = tmp_path / "b.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(SystemExit, match="b.json: not an evaluate.py --json file"):
+        lost_episodes([bad])
+
+
+def test_lost_finds_the_attack_and_screens_both_sides_of_it(tmp_path, capsys):
+    # february seed 7 of track 1: attacked on 62_63_160 at step 18, lost at step 24 (docs/results.md)
+    path = _episodes(tmp_path / "lost.json", [
+        {"seed": 7, "scenario": 1, "steps": 24, "total_steps": 864, "do_nothing_steps": 21},
+    ])  # fmt: skip
+    main(["--lost", str(path), "--firsts", "2"])
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| 7 |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == "24 (21)" and cells[3] == "62_63_160 (18)"
+    prepared, after = ([float(x) for x in c.split(",")] for c in cells[4:6])
+    assert prepared[0] > 1.5 and after[0] > 1.5  # do-nothing under the attack
+    assert all(x[2] <= x[1] < x[0] for x in (prepared, after))  # here a second substation helps a little
