@@ -39,7 +39,7 @@ if str(ROOT) not in sys.path:
 from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
 from submission.pipeline import _dispatching  # noqa: E402
-from submission.rules import table_candidates  # noqa: E402
+from submission.rules import table_label, table_rows  # noqa: E402
 from training.scenarios import make_env  # noqa: E402
 
 
@@ -66,12 +66,17 @@ def _scenario(value: str) -> int | str:
     return int(value) if value.isdigit() else value
 
 
-def replay(env, agent, seed: int, scenario: int | str, step: int):
-    """The observation at ``step`` of the episode, played by ``agent`` as grid2op's Runner plays it."""
+def start(env, agent, seed: int, scenario: int | str):
+    """The episode's first observation, env and agent seeded as grid2op's Runner seeds them."""
     obs = env.reset(seed=seed, options={"time serie id": scenario})
     agent.seed(seed)
     agent.reset(obs)
-    reward, done = 0.0, False
+    return obs
+
+
+def replay(env, agent, seed: int, scenario: int | str, step: int):
+    """The observation at ``step`` of the episode, played by ``agent`` as grid2op's Runner plays it."""
+    obs, reward, done = start(env, agent, seed, scenario), 0.0, False
     for t in range(step):
         obs, reward, done, _ = env.step(agent.act(obs, reward, done))
         if done:
@@ -81,10 +86,7 @@ def replay(env, agent, seed: int, scenario: int | str, step: int):
 
 def attacks(env, agent, seed: int, scenario: int | str) -> tuple[int, list[tuple[int, str]]]:
     """(the step the episode ends, [(first step of an attack, line)]) of the agent's whole episode."""
-    obs = env.reset(seed=seed, options={"time serie id": scenario})
-    agent.seed(seed)
-    agent.reset(obs)
-    reward, done, found, running = 0.0, False, [], None
+    obs, reward, done, found, running = start(env, agent, seed, scenario), 0.0, False, [], None
     while not done:
         obs, reward, done, info = env.step(agent.act(obs, reward, done))
         attacked = info.get("opponent_attack_line")
@@ -120,11 +122,11 @@ def screen_step(agent, env, obs, contingency: str | None, quiet_rho: float, firs
         value = result.risk if not lines else np.where(result.risk < quiet_rho, result.contingency_risk[:, 0], np.inf)
         return np.where(np.isfinite(value), value, np.inf)
 
-    found = list(table_candidates(obs, agent.table, np.arange(len(agent.table)), env.action_space))
-    labels, actions = [label for label, _ in found], [action for _, action in found]
+    found = list(table_rows(obs, agent.table, np.arange(len(agent.table)), env.action_space))
+    labels, actions = [table_label(index) for index, _ in found], [action for _, action in found]
     single, do_nothing = risk(actions), float(risk([env.action_space({})])[0])
     order = np.argsort(single, kind="stable")
-    subs = [int(agent.table.sub_ids[int(label.split(":", 1)[1])]) for label in labels]  # one substation each
+    subs = [int(agent.table.sub_ids[index]) for index, _ in found]  # one substation each
     pairs, names = [], []
     for i in order[:firsts]:
         for j in range(len(actions)):
@@ -166,12 +168,12 @@ def lost_episodes(paths: list[Path]) -> list[dict]:
     return lost
 
 
-def all_lost(args: argparse.Namespace, env, agent) -> None:
+def all_lost(args: argparse.Namespace, env, agent, lost: list[dict]) -> None:
     print("| seed | scenario | steps (do-nothing) | attack (step) | prepared: do-nothing, best single, best pair"
           " | after the attack: do-nothing, best single, best pair |")  # fmt: skip
     print("|---|---|---|---|---|---|")
     summary: list[tuple[float, float]] = []
-    for episode in lost_episodes(args.lost):
+    for episode in lost:
         seed, scenario = int(episode["seed"]), episode["scenario"]
         end, found = attacks(env, agent, seed, scenario)
         near = [(step, line) for step, line in found if end - step <= args.within]
@@ -197,7 +199,8 @@ def all_lost(args: argparse.Namespace, env, agent) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    seeds = [args.seed] if args.lost is None else [int(e["seed"]) for e in lost_episodes(args.lost)]
+    lost = None if args.lost is None else lost_episodes(args.lost)
+    seeds = [args.seed] if lost is None else [int(e["seed"]) for e in lost]
     try:
         check_seeds(seeds)
     except UserError as exc:
@@ -209,7 +212,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("the screen is off or lightsim2grid is unusable: nothing to screen with")
     if args.contingency is not None and args.contingency not in set(env.name_line):
         raise SystemExit(f"--contingency {args.contingency}: no such line in {args.env}")
-    (one_episode if args.lost is None else all_lost)(args, env, agent)
+    if lost is None:
+        one_episode(args, env, agent)
+    else:
+        all_lost(args, env, agent, lost)
 
 
 if __name__ == "__main__":

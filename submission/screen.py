@@ -71,10 +71,9 @@ class Screen:
             float(p.SOFT_OVERFLOW_THRESHOLD), float(p.HARD_OVERFLOW_THRESHOLD), int(p.NB_TIMESTEP_OVERFLOW_ALLOWED)
         )  # fmt: skip
         self._flows = Sweeper(ls, cls, protections)
-        self._sim, self._slack_pos = None, np.zeros(0, dtype=np.int64)
+        self._slack_pos = np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
-        self._seen: tuple = (None, -2)  # class and step of the last observation seen
-        self._last_state: tuple = (None, None, None)  # (observation, what else the state depends on, the state)
+        self.reset()  # the per-episode memory: simulator, last state seen, reconnection record
         self._table, self._args = [self.convert(a) for a in table_actions], (action_space, table_actions, parameters)
         for i, row in enumerate(self._table):
             if row is not None:
@@ -131,7 +130,9 @@ class Screen:
         previous episode made this episode's rows differ within the solver's tolerance (V by 4.5e-12) and, where
         two candidates tie that closely, its decisions: track-1 validation seed 50139, played by one agent twice,
         lasted 493 steps, then 115 (a new agent: 493 each time)."""
-        self._sim, self._last_state, self._seen = None, (None, None, None), (None, -2)
+        self._sim = None
+        self._seen: tuple = (None, -2)  # class and step of the last observation seen
+        self._last_state: tuple = (None, None, None)  # (observation, what else the state depends on, the state)
         self._last_bus[:], self._known[:] = 1, False
 
     def observe(self, obs: Any) -> None:
