@@ -58,7 +58,8 @@ def build_agent(module: ModuleType, env: Any, path: Path, k: int | None = None) 
             return module.make_agent(env, str(path))
         loader = importlib.import_module(f"{module.__name__}.loader")
         model = loader.find_model(env.action_space, path)
-        return loader.load_agent(env.action_space, model, {"k": k}, parameters=env.parameters)
+        opponent = importlib.import_module(f"{module.__name__}.threat").Opponent.from_env(env)
+        return loader.load_agent(env.action_space, model, {"k": k}, parameters=env.parameters, opponent=opponent)
     except ModuleNotFoundError as exc:
         raise UserError(f"--k needs a SAS submission (with loader.py); {path} has none") from exc
     except Exception as exc:

@@ -22,6 +22,7 @@ AGENT_KINDS = {  # kind -> (colour, marker), in the order of the rows
     "reconnect": ("tab:green", "^"),
     "revert": ("tab:olive", "v"),
     "redispatch": ("tab:purple", "s"),
+    "guard": ("tab:cyan", "s"),
     "fallback": ("tab:red", "X"),
     "action": ("tab:blue", "o"),  # a submission without a per-step record: any action but do-nothing
 }

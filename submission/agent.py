@@ -31,16 +31,19 @@ from .pipeline import Pipeline, Settings
 from .policy import MLPPolicy, TableOrderPolicy
 from .scorer import NullScorer, ScreenScorer
 from .search import Budget, Evaluator
+from .threat import Opponent, Watch
 
 logger = logging.getLogger(__name__)
 
-KINDS = ("do-nothing", "table", "reconnect", "revert", "redispatch", "fallback")
+KINDS = ("do-nothing", "table", "reconnect", "revert", "redispatch", "guard", "fallback")
 
 
 def action_kind(label: str) -> str:
     """The kind of a chosen action, from its label (see ``KINDS``)."""
     if label.startswith("fallback"):
         return "fallback"
+    if label.startswith("guard"):
+        return "guard"
     if "shift:" in label or label.startswith("unwind"):
         return "redispatch"
     head = label.split(":", 1)[0]
@@ -59,6 +62,8 @@ class SASAgent(BaseAgent):
             None means no limit.
         screen: a :class:`submission.screen.Screen` over ``table`` when config ``"screen"`` is on and
             lightsim2grid is usable; None: the scorer models nothing and every candidate is simulated.
+        opponent: the environment's opponent (``Opponent.from_env``), which the guard (config ``guard_limit``)
+            prepares for; None: no guard.
     """
 
     def __init__(
@@ -69,6 +74,7 @@ class SASAgent(BaseAgent):
         config: dict,
         simulate_limits: tuple[int | None, int | None] = (None, None),
         screen: Any = None,
+        opponent: Opponent | None = None,
     ) -> None:
         super().__init__(action_space)
         self.table, self.screen = table, screen
@@ -78,7 +84,8 @@ class SASAgent(BaseAgent):
         ms, rows = float(config["max_ms_per_step"]), config["max_rows_per_step"]
         self.evaluate = Evaluator(Budget(min(caps) if caps else None, ms, max_rows=rows))
         scorer = NullScorer() if screen is None else ScreenScorer(screen)
-        self.pipeline = Pipeline(action_space, table, policy, self.settings, scorer, self.evaluate)
+        self.watch = None if opponent is None else Watch(opponent)
+        self.pipeline = Pipeline(action_space, table, policy, self.settings, scorer, self.evaluate, self.watch)
         self.do_nothing = action_space({})
         self.rng = np.random.default_rng(0)
         self.reset(None)
@@ -95,7 +102,9 @@ class SASAgent(BaseAgent):
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:
         """Start of an episode: clear the per-episode counters and records, and the screen's memory."""
-        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = 0
+        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = self.pipeline.n_guarded = 0
+        if self.watch is not None:
+            self.watch.reset()
         self.n_act_exceptions = 0
         self.act_traceback: str | None = None
         ev = self.evaluate

@@ -16,6 +16,7 @@ from .config import ModelError, validate_config
 from .policy import build_policy
 from .screen import Screen
 from .signature import grid_signature
+from .threat import Opponent
 
 MODELS_DIR = "models"
 
@@ -72,11 +73,14 @@ def check_manifest(model_dir: Path) -> dict:
     return manifest
 
 
-def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None, parameters: Any = None) -> SASAgent:
+def load_agent(
+    action_space: Any, model_dir: Path, overrides: dict | None = None, parameters: Any = None, opponent: Any = None
+) -> SASAgent:
     """Build the agent from one model folder; ``overrides`` replace config keys (e.g. ``{"k": 10}``).
 
     ``parameters`` are the environment's grid2op Parameters: their ``MAX_SIMULATE_PER_STEP`` and
-    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget.
+    ``MAX_SIMULATE_PER_EPISODE`` bound the agent's simulate budget. ``opponent``: the environment's
+    (:meth:`Opponent.from_env`), for config ``guard_limit``.
     """
     model_dir = Path(model_dir)
     path = model_dir / "config.json"
@@ -87,10 +91,11 @@ def load_agent(action_space: Any, model_dir: Path, overrides: dict | None = None
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
     screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
-    return SASAgent(action_space, table, policy, config, limits, screen)
+    return SASAgent(action_space, table, policy, config, limits, screen, opponent)
 
 
 def make_agent(env: Any, this_directory_path: str | Path) -> SASAgent:
     """Codalab's entry point: the SAS agent for the grid of ``env``, every file of its model checked."""
     model = find_model(env.action_space, Path(this_directory_path))
-    return load_agent(env.action_space, model, parameters=getattr(env, "parameters", None))
+    opponent = Opponent.from_env(env)
+    return load_agent(env.action_space, model, parameters=getattr(env, "parameters", None), opponent=opponent)

@@ -20,6 +20,7 @@ from . import redispatch, risk, rules
 from .policy import top_k
 from .scorer import Candidate, Scored
 from .search import Confirmed, Evaluator, SearchResult, confirm
+from .threat import Watch
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,9 @@ class Settings:
     revert_loss_margin: float | None
     loss_topology_gain: float | None
     shift_confirm: int | None
+    guard_limit: float | None
+    guard_rho: float
+    guard_gain: float
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -48,6 +52,7 @@ class Settings:
             float(config["revert_rho"]), int(config["maintenance_horizon"]), bool(config["redispatch"]),
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
+            maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
         )  # fmt: skip
 
 
@@ -87,17 +92,20 @@ class Pipeline:
         settings: Settings,
         scorer: Any,
         evaluate: Evaluator,
+        watch: Watch | None = None,
     ) -> None:
         self.space, self.table, self.policy, self.settings = action_space, table, policy, settings
-        self.scorer, self.evaluate = scorer, evaluate
+        self.scorer, self.evaluate, self.watch = scorer, evaluate, watch
         self.do_nothing = action_space({})
-        self.n_screened = self.step_screened = 0
+        self.n_screened = self.step_screened = self.n_guarded = 0
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
         """Do-nothing scored first: a step the scorer calls quiet pays no simulation. While a dispatch runs,
         do-nothing is simulated first (inside the budget): the next step's setpoints are grid2op's to compute."""
         s, dn = self.settings, [Candidate("do-nothing", self.do_nothing)]
+        if self.watch is not None:
+            self.watch.update(obs)
         self.evaluate.stress = rules.maintenance_stress(obs, self.space, s.maintenance_horizon)
         due, next_dispatch, simulated = due_lines(obs, s.maintenance_horizon), None, None
         if _dispatching(obs):
@@ -124,14 +132,87 @@ class Pipeline:
         threshold for the last three)."""
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
+        guarding = False
+        if found is None and s.guard_limit is not None:
+            found, guarding = self._guard(step)
         if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
             found = self._revert(step)
-            if found is None and s.redispatch:
+            if found is None and s.redispatch and not guarding:
                 unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.space)]
                 found = self._confirm_all(step, unwind, s.revert_rho)
             if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
                 found = self._lower_losses(step)
         return found
+
+    def _guard(self, step: Step) -> tuple[SearchResult | None, bool]:
+        """(a generation shift preparing for the attack still to come in this window, whether the grid needs
+        one). The expected excess of an attack is the sum, over the connected attackable lines whose loss puts
+        max rho within 0.15 of ``guard_limit`` or above, of the opponent's odds of taking the line times how far
+        max rho after losing it exceeds the limit (a loss that splits the grid counts
+        :data:`~submission.risk.GAME_OVER_CONTINGENCY`). Every single shift is screened under those losses; the
+        one lowering the excess most (by ``guard_gain`` or more, the grid's own screened max rho below
+        ``guard_rho``) is combined with the next best disjoint ones and the lowest excess is confirmed by
+        simulate below ``guard_rho``."""
+        s, screen = self.settings, getattr(self.scorer, "screen", None)
+        if self.watch is None or screen is None or not self.watch.pending or self.evaluate.exhausted:
+            return None, False
+        obs = step.obs
+        lines, odds = self.watch.opponent.odds(obs)
+        base = self._contingency_excess(step, [self.do_nothing], lines, odds)
+        if base is None or not base[1][0] > 0:
+            return None, False
+        near = base[0][0] > s.guard_limit - 0.15
+        lines, odds = lines[near], odds[near]
+        dn = SearchResult(self.do_nothing, "guard", step.do_nothing or math.inf, 0)
+        shifts = list(redispatch.shifts(obs, self.space, dn))
+        scored = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
+        if scored is None:
+            return None, True
+        own, excess = scored[2], scored[1]
+        target = self._excess(base[0][:, near], odds)[0] - s.guard_gain
+        # no line's loss made worse above the limit: the guard never trades one likely attack for another
+        ceiling = np.maximum(base[0][0, near], s.guard_limit) + 1e-3
+        ok = np.isfinite(own) & (own < s.guard_rho) & (excess <= target) & np.all(scored[0] <= ceiling, axis=1)
+        if not ok.any():
+            return None, True
+        ranks = np.where(ok, excess, np.inf)
+        options = [(shifts[int(np.argmin(ranks))][0], shifts[int(np.argmin(ranks))][1])]
+        options += redispatch.combinations(shifts, ranks)
+        combos = self._contingency_excess(step, [a for _, a in options], lines, odds)
+        if combos is None:
+            return None, True
+        fine = np.isfinite(combos[2]) & (combos[2] < s.guard_rho) & np.all(combos[0] <= ceiling, axis=1)
+        pick = int(np.argmin(np.where(fine, combos[1], np.inf)))
+        if not fine[pick]:
+            return None, True
+        found = self._confirm_all(step, [Candidate(options[pick][0], options[pick][1])], s.guard_rho)
+        if found is not None:
+            self.n_guarded += 1
+        return found, True
+
+    def _contingency_excess(
+        self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Per action: (max rho after losing each of ``lines``, the expected excess over ``guard_limit``, its own
+        screened max rho); None when the screen cannot model this step or the rows are spent."""
+        if self._rows_spent() or not actions:
+            return None
+        result = self.scorer.screen.score(
+            step.obs, actions, None, [int(x) for x in lines], next_dispatch=step.next_dispatch,
+            approximate_redispatch=True,
+        )  # fmt: skip
+        self._count(int(result.n_rows))
+        supported = np.asarray(result.supported, dtype=bool)
+        if not supported.any():
+            return None
+        cont = np.where(np.isinf(result.contingency_risk), risk.GAME_OVER_CONTINGENCY, result.contingency_risk)
+        own = np.where(supported, np.asarray(result.risk, dtype=np.float64), np.nan)
+        return cont, np.where(supported, self._excess(cont, odds), np.inf), own
+
+    def _excess(self, cont: np.ndarray, odds: np.ndarray) -> np.ndarray:
+        """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over ``guard_limit``."""
+        over = np.clip(np.nan_to_num(cont, nan=risk.GAME_OVER_CONTINGENCY) - self.settings.guard_limit, 0.0, None)
+        return over @ odds
 
     def _revert(self, step: Step) -> SearchResult | None:
         """The best revert to the reference topology; with ``revert_loss_margin``, only among those whose screened

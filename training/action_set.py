@@ -41,6 +41,7 @@ from submission.loader import load_agent
 from submission.rules import reconnections
 from submission.scorer import Candidate, Scored
 from submission.search import Evaluator, confirm, simulated_risk
+from submission.threat import Opponent
 from training.manifest import command_line
 from training.scenarios import check_training_seed, make_env, mixes
 from training.table_folder import (
@@ -150,7 +151,9 @@ def play_episode(job: tuple[BuildArgs, int, str | None]) -> list[dict]:
     env.set_id(episode % len(env.chronics_handler.subpaths))
     env.seed(seed)
     obs = env.reset()
-    agent = load_agent(asp, Path(args.collector_model), parameters=env.parameters) if args.collector_model else None
+    agent = None
+    if args.collector_model:
+        agent = load_agent(asp, Path(args.collector_model), parameters=env.parameters, opponent=Opponent.from_env(env))
     records, done, step, info, previous = [], False, 0, {}, None
     do_nothing = asp({})
     while not done and (args.max_steps < 0 or step < args.max_steps):

@@ -37,6 +37,7 @@ import numpy as np
 from submission.config import validate_config
 from submission.loader import load_agent, read_config
 from submission.policy import MLPPolicy
+from submission.threat import Opponent
 from training.episodes import EpisodeSpec, first_critical_step, reset
 from training.es import SharedNoiseTable
 from training.maintenance import make_drawn_env
@@ -107,7 +108,9 @@ class RolloutWorker:
         self.drawn_envs = None if self.drawn_env is None else mixes(self.drawn_env)
         first = next(iter(self.envs.values()))
         self.config = rollout_config(model_dir, overrides)
-        self.agent = load_agent(first.action_space, model_dir, overrides, parameters=first.parameters)
+        opponent = Opponent.from_env(first)  # the rollouts play the shipped agent, its guard included
+        params = first.parameters
+        self.agent = load_agent(first.action_space, model_dir, overrides, parameters=params, opponent=opponent)
         self.budget_ms = self.agent.evaluate.budget.max_ms  # the shipped budget, only counted against here
         self.agent.evaluate.budget.max_ms = None  # a pure function of the task, whatever the machine's load
         self.template = {k: np.asarray(v) for k, v in template.items()}

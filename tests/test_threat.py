@@ -1,0 +1,143 @@
+"""The opponent read from the environment, the attack watch, and the guard that prepares for the attack to come."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from helpers import MODELS, env
+
+from submission.loader import load_agent
+from submission.threat import Opponent, Watch
+
+TRACK1 = "l2rpn_neurips_2020_track1"
+
+
+def test_opponent_is_read_from_the_environment():
+    e = env(TRACK1)
+    opponent = Opponent.from_env(e)
+    kwargs = e._kwargs_opponent
+    assert [e.name_line[i] for i in opponent.lines] == kwargs["lines_attacked"]
+    assert opponent.normalization.tolist() == kwargs["rho_normalization"]
+    assert (opponent.period, opponent.duration) == (288, 48)
+    assert Opponent.from_env(env("l2rpn_case14_sandbox")) is None  # no opponent there
+
+
+def test_opponent_naming_a_line_the_grid_lacks_is_refused():
+    e = env(TRACK1)
+    fake = SimpleNamespace(
+        _opponent_class=type(e._opponent), _kwargs_opponent={**e._kwargs_opponent, "lines_attacked": ["nope"]},
+        _opponent_init_budget=1.0, _opponent_attack_duration=48, name_line=e.name_line,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="nope"):
+        Opponent.from_env(fake)
+
+
+def test_odds_follow_rho_over_normalisation_among_connected_lines():
+    opponent = Opponent(np.array([0, 2, 3]), np.array([0.5, 1.0, 0.25]), 10, 4)
+    obs = SimpleNamespace(rho=np.array([0.5, 9.0, 0.5, 0.5]), line_status=np.array([True, True, True, False]))
+    lines, odds = opponent.odds(obs)
+    assert lines.tolist() == [0, 2] and np.allclose(odds, [2 / 3, 1 / 3])
+
+
+def observation(status, cooldown=0, maintenance=-1):
+    n = len(status)
+    return SimpleNamespace(
+        line_status=np.array(status, dtype=bool),
+        time_before_cooldown_line=np.full(n, cooldown),
+        time_next_maintenance=np.full(n, maintenance),
+    )
+
+
+def test_watch_sees_one_attack_per_window():
+    watch = Watch(Opponent(np.array([0, 1]), np.ones(2), 10, 4))
+    assert not watch.pending  # before the first observation
+    for _ in range(3):
+        watch.update(observation([True, True, True]))
+    assert watch.pending
+    watch.update(observation([True, False, True], cooldown=4))  # the opponent's line out for its duration
+    assert not watch.pending
+    for _ in range(6):  # steps 4..9: the same window
+        watch.update(observation([True, False, True], cooldown=2))
+        assert not watch.pending
+    watch.update(observation([True, True, True]))  # step 10: a new window
+    assert watch.pending
+    watch.reset()
+    watch.update(observation([True, True, True]))
+    assert watch.pending
+
+
+@pytest.mark.parametrize(
+    "why",
+    [
+        dict(status=[True, False, True], cooldown=3),  # a protection trip's or the agent's own cooldown
+        dict(status=[True, False, True], cooldown=4, maintenance=0),  # maintenance
+        dict(status=[True, True, False], cooldown=4),  # a line the opponent does not attack
+    ],
+)
+def test_watch_ignores_lines_lost_otherwise(why):
+    watch = Watch(Opponent(np.array([0, 1]), np.ones(2), 10, 4))
+    watch.update(observation([True, True, True]))
+    watch.update(observation(**why))
+    assert watch.pending
+
+
+def test_watch_finds_the_attacks_of_a_track1_episode():
+    e = env(TRACK1)
+    watch = Watch(Opponent.from_env(e))
+    watch.update(e.reset(seed=0, options={"time serie id": 0}))
+    pending, first = [], None
+    for step in range(1, 300):
+        obs, _, done, info = e.step(e.action_space({}))
+        if done:
+            break
+        watch.update(obs)
+        pending.append(watch.pending)
+        attacked = info.get("opponent_attack_line")
+        if first is None and attacked is not None and np.any(attacked):
+            first = step
+    assert first is not None, "no attack in the first window"
+    # pending[i] is said at step i + 1: until the attack, then not until the next window (step 288)
+    assert all(pending[: first - 1]) and pending[first - 1 :] and not any(pending[first - 1 : 287])
+    assert all(pending[287:])
+
+
+def guarded_agent(**config):
+    e = env(TRACK1)
+    agent = load_agent(
+        e.action_space, MODELS / TRACK1, {"guard_limit": 1.0, **config},
+        parameters=e.parameters, opponent=Opponent.from_env(e),
+    )  # fmt: skip
+    obs = e.reset(seed=0, options={"time serie id": 1})  # february: losing the corridor puts max rho near 2
+    agent.reset(obs)
+    return agent, obs
+
+
+def test_guard_shifts_generation_away_from_the_likely_attack():
+    agent, obs = guarded_agent()
+    step = agent.pipeline.begin(obs)
+    assert step.quiet
+    lines, odds = agent.watch.opponent.odds(obs)
+    before = agent.pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)[1][0]
+    found, guarding = agent.pipeline._guard(step)
+    assert guarding and found is not None and found.label.startswith("guard+shift:")
+    assert found.risk < 0.9
+    after = agent.pipeline._contingency_excess(step, [found.action], lines, odds)[1][0]
+    assert after < before - 0.001
+    action, label, _ = agent._decide(obs)
+    assert label == found.label
+
+
+def test_no_guard_once_the_windows_attack_has_come():
+    agent, obs = guarded_agent()
+    agent.watch.update(obs)
+    agent.watch.attacked_window = 0
+    step = agent.pipeline.begin(obs)
+    assert agent.pipeline._guard(step) == (None, False)
+
+
+def test_guard_off_by_default():
+    e = env(TRACK1)
+    agent = load_agent(e.action_space, MODELS / TRACK1, parameters=e.parameters, opponent=Opponent.from_env(e))
+    obs = e.reset(seed=0, options={"time serie id": 1})
+    agent.reset(obs)
+    assert not agent._decide(obs)[1].startswith("guard")
