@@ -29,6 +29,10 @@ models=submission/models
 # dispatch ranked approximately by the screen, the best 5 confirmed
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set shift_confirm=5 \
   --why "evaluate.py --seeds 50000-50029 (validation), one day, the shipped config otherwise: shifts under a running dispatch all simulated 63.14 (1.45 simulate/step); ranked approximately by the screen, shift_confirm 5 65.73 (1.01), 10 65.73 (1.08): 50021 to the end instead of 1.93 at step 213, every other episode within 0.32. Seeds 0-9, one after the other: 61.49 both, 1.95 -> 1.33 simulate/step, act p99 290.8 -> 179.0 ms"
+# measured on 100 fresh validation seeds (docs/lookahead.md, "The guard"): generation shifted ahead of the attack
+# still to come in the opponent's window while losing a likely attack line would put max rho above 1.4
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set guard_limit=1.4 \
+  --why "guard (preventive dispatch before the window's attack): 100 fresh validation episodes (evaluate.py --seeds s-(s+3), s = 50100..50196) 56.10 -> 64.34, +8.24 +- 2.82 paired; +10.05 +- 3.46 on the 76 not used to pick the limit (1.0/1.2/1.4/1.6/1.8 on 24: -7.31/-4.11/+2.51/-1.90/-0.04); none shorter than do-nothing"
 # the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \

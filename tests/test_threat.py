@@ -20,6 +20,7 @@ def test_opponent_is_read_from_the_environment():
     assert opponent.normalization.tolist() == kwargs["rho_normalization"]
     assert (opponent.period, opponent.duration) == (288, 48)
     assert Opponent.from_env(env("l2rpn_case14_sandbox")) is None  # no opponent there
+    assert Opponent.from_env(env("l2rpn_neurips_2020_track2")) is None  # an opponent that never attacks
 
 
 def test_opponent_naming_a_line_the_grid_lacks_is_refused():
@@ -69,7 +70,7 @@ def test_watch_sees_one_attack_per_window():
 @pytest.mark.parametrize(
     "why",
     [
-        dict(status=[True, False, True], cooldown=3),  # a protection trip's or the agent's own cooldown
+        dict(status=[True, False, True], cooldown=2),  # a protection trip's or the agent's own cooldown
         dict(status=[True, False, True], cooldown=4, maintenance=0),  # maintenance
         dict(status=[True, True, False], cooldown=4),  # a line the opponent does not attack
     ],
@@ -113,18 +114,23 @@ def guarded_agent(**config):
 
 
 def test_guard_shifts_generation_away_from_the_likely_attack():
-    agent, obs = guarded_agent()
+    agent, obs = guarded_agent(guard_rho=0.95)  # max rho is 0.918 at this first step
     step = agent.pipeline.begin(obs)
     assert step.quiet
     lines, odds = agent.watch.opponent.odds(obs)
-    before = agent.pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)[1][0]
+    before = agent.pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)
     found, guarding = agent.pipeline._guard(step)
     assert guarding and found is not None and found.label.startswith("guard+shift:")
-    assert found.risk < 0.9
-    after = agent.pipeline._contingency_excess(step, [found.action], lines, odds)[1][0]
-    assert after < before - 0.001
-    action, label, _ = agent._decide(obs)
-    assert label == found.label
+    assert found.risk < 0.95
+    after = agent.pipeline._contingency_excess(step, [found.action], lines, odds)
+    assert after[1][0] < before[1][0] - 0.001  # the odds-weighted excess over the limit falls
+    assert np.all(after[0][0] <= np.maximum(before[0][0], 1.0) + 1e-3)  # and no line's loss gets worse above it
+    assert agent._decide(obs)[1] == found.label
+
+
+def test_guard_keeps_the_grid_below_guard_rho():
+    agent, obs = guarded_agent()  # 0.9: no shift brings this first step's 0.918 below it
+    assert agent.pipeline._guard(agent.pipeline.begin(obs)) == (None, True)
 
 
 def test_no_guard_once_the_windows_attack_has_come():
