@@ -34,6 +34,7 @@ from grid2op.Exceptions import NoForecastAvailable  # noqa: E402
 from helpers import MODELS, env  # noqa: E402
 
 from submission.loader import load_agent  # noqa: E402
+from submission.threat import Opponent  # noqa: E402
 
 CASE14, TRACK1 = "l2rpn_case14_sandbox", "l2rpn_neurips_2020_track1"
 CONFIGS = {
@@ -42,6 +43,7 @@ CONFIGS = {
     "eager+redispatch": {"rho_threshold": 0.0, "redispatch": True, "widen_rho": 1.0, "k": 5},
     "screened": {"rho_threshold": 0.0, "screen": True, "redispatch": True, "shift_confirm": 2},
     "shipped+screen": {"screen": True},
+    "guarded": {"screen": True, "redispatch": True, "guard_limit": 0.5, "guard_rho": 2.0},
 }
 
 
@@ -134,7 +136,8 @@ def one_case(report: Report, agents: dict, rng: np.random.Generator) -> None:
     name = CASE14 if rng.random() < 0.9 else TRACK1
     e, config = env(name), str(rng.choice(list(CONFIGS)))
     if (name, config) not in agents:
-        agents[name, config] = load_agent(e.action_space, MODELS / name, CONFIGS[config])
+        opponent = Opponent.from_env(e)  # the guard's (track 1); None elsewhere
+        agents[name, config] = load_agent(e.action_space, MODELS / name, CONFIGS[config], opponent=opponent)
     agent = agents[name, config]
     e.set_id(int(rng.integers(0, 2)))
     obs = e.reset(seed=int(rng.integers(0, 100)))
