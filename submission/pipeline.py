@@ -70,6 +70,12 @@ class Step:
     quiet: bool
 
 
+#: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
+GUARD_BAND = 0.15
+#: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
+GUARD_TOLERANCE = 1e-3
+
+
 def _dispatching(obs: Any) -> bool:
     return bool(np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7))
 
@@ -97,7 +103,7 @@ class Pipeline:
         self.space, self.table, self.policy, self.settings = action_space, table, policy, settings
         self.scorer, self.evaluate, self.watch = scorer, evaluate, watch
         self.do_nothing = action_space({})
-        self.n_screened = self.step_screened = self.n_guarded = 0
+        self.n_screened = self.step_screened = 0
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
@@ -145,14 +151,17 @@ class Pipeline:
         return found
 
     def _guard(self, step: Step) -> tuple[SearchResult | None, bool]:
-        """(a generation shift preparing for the attack still to come in this window, whether the grid needs
-        one). The expected excess of an attack is the sum, over the connected attackable lines whose loss puts
-        max rho within 0.15 of ``guard_limit`` or above, of the opponent's odds of taking the line times how far
-        max rho after losing it exceeds the limit (a loss that splits the grid counts
-        :data:`~submission.risk.GAME_OVER_CONTINGENCY`). Every single shift is screened under those losses; the
-        one lowering the excess most (by ``guard_gain`` or more, the grid's own screened max rho below
-        ``guard_rho``) is combined with the next best disjoint ones and the lowest excess is confirmed by
-        simulate below ``guard_rho``."""
+        """(a generation shift preparing for the attack still to come in this window, whether the grid needs one).
+
+        The *expected excess* of a grid is the sum over connected attack lines of the opponent's odds of taking the
+        line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds
+        ``guard_limit`` (a loss that splits the grid counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`).
+        When do-nothing's is above 0, every pair shift (:func:`~submission.redispatch.shifts`) is screened under
+        the losses of the lines within :data:`GUARD_BAND` of the limit or above; one qualifies when it lowers the
+        excess by ``guard_gain`` or more, keeps the grid's own screened max rho below ``guard_rho`` and makes no
+        line's loss worse above the limit (the guard never trades one likely attack for another). The best, and
+        it combined with the next best disjoint ones, are screened again; the lowest excess that still qualifies
+        is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
         if self.watch is None or screen is None or not self.watch.pending or self.evaluate.exhausted:
             return None, False
@@ -161,34 +170,33 @@ class Pipeline:
         base = self._contingency_excess(step, [self.do_nothing], lines, odds)
         if base is None or not base[1][0] > 0:
             return None, False
-        near = base[0][0] > s.guard_limit - 0.15
-        lines, odds = lines[near], odds[near]
-        dn = SearchResult(self.do_nothing, "guard", step.do_nothing or math.inf, 0)
+        watched = base[0][0] > s.guard_limit - GUARD_BAND
+        lines, odds, before = lines[watched], odds[watched], base[0][:, watched]
+        target = self._excess(before, odds)[0] - s.guard_gain
+        ceiling = np.maximum(before[0], s.guard_limit) + GUARD_TOLERANCE
+
+        def qualifies(scored: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+            cont, _, own = scored
+            return np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
+
+        dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
         shifts = list(redispatch.shifts(obs, self.space, dn))
-        scored = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
-        if scored is None:
+        single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
+        if single is None:
             return None, True
-        own, excess = scored[2], scored[1]
-        target = self._excess(base[0][:, near], odds)[0] - s.guard_gain
-        # no line's loss made worse above the limit: the guard never trades one likely attack for another
-        ceiling = np.maximum(base[0][0, near], s.guard_limit) + 1e-3
-        ok = np.isfinite(own) & (own < s.guard_rho) & (excess <= target) & np.all(scored[0] <= ceiling, axis=1)
-        if not ok.any():
+        ranks = np.where(qualifies(single) & (single[1] <= target), single[1], np.inf)
+        if not np.isfinite(ranks).any():
             return None, True
-        ranks = np.where(ok, excess, np.inf)
-        options = [(shifts[int(np.argmin(ranks))][0], shifts[int(np.argmin(ranks))][1])]
-        options += redispatch.combinations(shifts, ranks)
-        combos = self._contingency_excess(step, [a for _, a in options], lines, odds)
-        if combos is None:
+        best = shifts[int(np.argmin(ranks))]
+        options = [(best[0], best[1]), *redispatch.combinations(shifts, ranks)]
+        combined = self._contingency_excess(step, [a for _, a in options], lines, odds)
+        if combined is None:
             return None, True
-        fine = np.isfinite(combos[2]) & (combos[2] < s.guard_rho) & np.all(combos[0] <= ceiling, axis=1)
-        pick = int(np.argmin(np.where(fine, combos[1], np.inf)))
+        fine = qualifies(combined)
+        pick = int(np.argmin(np.where(fine, combined[1], np.inf)))
         if not fine[pick]:
             return None, True
-        found = self._confirm_all(step, [Candidate(options[pick][0], options[pick][1])], s.guard_rho)
-        if found is not None:
-            self.n_guarded += 1
-        return found, True
+        return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho), True
 
     def _contingency_excess(
         self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray
