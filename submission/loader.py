@@ -7,6 +7,7 @@ and what is wrong with it, instead of an agent that falls back to do-nothing at 
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,8 @@ from .policy import build_policy
 from .screen import Screen
 from .signature import grid_signature
 from .threat import Opponent
+
+logger = logging.getLogger(__name__)
 
 MODELS_DIR = "models"
 
@@ -91,6 +94,9 @@ def load_agent(
     policy = build_policy(config, model_dir, len(table), action_space)
     limits = tuple(getattr(parameters, name, None) for name in ("MAX_SIMULATE_PER_STEP", "MAX_SIMULATE_PER_EPISODE"))
     screen = Screen.build(action_space, table.actions, parameters) if config["screen"] else None
+    if config["guard_limit"] is not None and (opponent is None or screen is None):
+        why = "no screen" if opponent is not None else "no attacking WeightedRandomOpponent in this environment"
+        logger.warning("%s: guard_limit is set but the guard stays off (%s)", model_dir.name, why)
     return SASAgent(action_space, table, policy, config, limits, screen, opponent)
 
 

@@ -1,5 +1,6 @@
 """The opponent read from the environment, the attack watch, and the guard that prepares for the attack to come."""
 
+import logging
 from types import SimpleNamespace
 
 import numpy as np
@@ -147,3 +148,10 @@ def test_guard_off_by_default():
     obs = e.reset(seed=0, options={"time serie id": 1})
     agent.reset(obs)
     assert not agent._decide(obs)[1].startswith("guard")
+
+
+def test_a_guard_without_an_opponent_says_it_stays_off(caplog):
+    e = env(TRACK1)
+    with caplog.at_level(logging.WARNING, logger="submission.loader"):
+        agent = load_agent(e.action_space, MODELS / TRACK1, parameters=e.parameters)  # shipped: guard_limit 1.4
+    assert agent.watch is None and "guard stays off" in caplog.text
