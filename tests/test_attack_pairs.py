@@ -1,10 +1,13 @@
 """benchmarks/attack_pairs.py --lost: the attack that ended each lost episode, screened before and after it."""
 
 import json
+import shutil
 
 import pytest
+from helpers import SUBMISSION
 
 from benchmarks.attack_pairs import lost_episodes, main
+from training import configure
 
 
 def _episodes(path, episodes):
@@ -25,11 +28,16 @@ def test_lost_episodes_are_those_that_ended_early_and_a_bad_file_is_named(tmp_pa
 
 
 def test_lost_finds_the_attack_and_screens_both_sides_of_it(tmp_path, capsys):
-    # february seed 7 of track 1: attacked on 62_63_160 at step 18, lost at step 24 (docs/results.md)
+    # february seed 7 of track 1, played by the one-step agent (the guard off): attacked on 62_63_160 at step 18,
+    # lost at step 24 (docs/results.md; the shipped agent, with the guard, lasts to the end)
+    one_step = tmp_path / "submission"
+    shutil.copytree(SUBMISSION, one_step, ignore=shutil.ignore_patterns("__pycache__"))
+    model = one_step / "models" / "l2rpn_neurips_2020_track1"
+    assert configure.main(["--model-dir", str(model), "--unset", "guard_limit", "--why", "test"]) == 0
     path = _episodes(tmp_path / "lost.json", [
         {"seed": 7, "scenario": 1, "steps": 24, "total_steps": 864, "do_nothing_steps": 21},
     ])  # fmt: skip
-    main(["--lost", str(path), "--firsts", "2"])
+    main(["--lost", str(path), "--firsts", "2", "--submission", str(one_step)])
     row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| 7 |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[2] == "24 (21)" and cells[3] == "62_63_160 (18)"
