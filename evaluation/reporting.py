@@ -101,7 +101,7 @@ def table(title: str, episodes: list[dict], summary: dict) -> str:
         [e["scenario"], str(e["seed"]), f"{e['score']:.2f}", f"{e['steps']}/{e['total_steps']}"]
         + [str(e["do_nothing_steps"]), f"{e['simulate_per_step']:.2f}", fmt(e["screened_per_step"], ".1f")]
         + [fmt(e["n_fallbacks"], "d"), fmt(e["n_exceptions"], "d"), fmt(e["budget_spent_steps"], "d")]
-        + [fmt(e.get("guard_steps"), "d")]
+        + [fmt(e["guard_steps"], "d")]
         + [f"{e['act_p50_ms']:.2f}", f"{e['act_p99_ms']:.2f}", f"{e['act_max_ms']:.1f}"]
         for e in episodes
     ]
@@ -111,7 +111,7 @@ def table(title: str, episodes: list[dict], summary: dict) -> str:
         + [f"{s['mean_do_nothing_steps']:.1f}", f"{s['mean_simulate_per_step']:.2f}"]
         + [fmt(s["mean_screened_per_step"], ".1f"), fmt(s["total_fallbacks"], "d", " total")]
         + [fmt(s["total_exceptions"], "d", " total"), fmt(s["total_budget_spent_steps"], "d", " total")]
-        + [fmt(s.get("total_guard_steps"), "d", " total")]
+        + [fmt(s["total_guard_steps"], "d", " total")]
         + [f"{s['mean_act_p50_ms']:.2f}", f"{s['mean_act_p99_ms']:.2f}"]
         + [f"{s['max_act_ms']:.1f} max"]
     )
