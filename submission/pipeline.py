@@ -162,11 +162,10 @@ class Pipeline:
         line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds the line's
         limit (:meth:`_limits`: ``guard_limit``, lower for a loss no topology absorbs; a loss that splits the grid
         counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`). When do-nothing's is above 0, every pair shift
-        that keeps both generators a ramp from their limits (:func:`~submission.redispatch.shifts` with
-        ``reserve``: the fleet keeps the room grid2op's dispatch needs to follow the load) is screened under the
-        losses of the lines within :data:`GUARD_BAND` of their limit or above; one qualifies when it lowers the
-        excess by ``guard_gain`` or more, keeps the grid's own screened max rho below ``guard_rho`` and makes no
-        line's loss worse above its limit (the guard never trades one likely attack for another). The best, and
+        (:func:`~submission.redispatch.shifts`) is screened under the losses of the lines within
+        :data:`GUARD_BAND` of their limit or above; one qualifies when it lowers the excess by ``guard_gain`` or
+        more, keeps the grid's own screened max rho below ``guard_rho`` and makes no line's loss worse above its
+        limit (the guard never trades one likely attack for another). The best, and
         it combined with the next best disjoint ones, are screened again; the lowest excess that still qualifies
         is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
@@ -192,7 +191,7 @@ class Pipeline:
             return np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
-        shifts = list(redispatch.shifts(obs, self.space, dn, reserve=True))
+        shifts = list(redispatch.shifts(obs, self.space, dn))
         single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds, limits)
         if single is None:
             return None, True
