@@ -41,7 +41,6 @@ class Settings:
     guard_limit: float | None
     guard_rho: float
     guard_gain: float
-    guard_remedy: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -54,7 +53,6 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -76,9 +74,6 @@ class Step:
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
 GUARD_TOLERANCE = 1e-3
-#: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
-#: the line status changes
-REMEDY_STEPS = 12
 
 
 def _dispatching(obs: Any) -> bool:
@@ -159,13 +154,12 @@ class Pipeline:
         """(a generation shift preparing for the attack still to come in this window, whether the grid needs one).
 
         The *expected excess* of a grid is the sum over connected attack lines of the opponent's odds of taking the
-        line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds the line's
-        limit (:meth:`_limits`: ``guard_limit``, lower for a loss no topology absorbs; a loss that splits the grid
-        counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`). When do-nothing's is above 0, every pair shift
-        (:func:`~submission.redispatch.shifts`) is screened under the losses of the lines within
-        :data:`GUARD_BAND` of their limit or above; one qualifies when it lowers the excess by ``guard_gain`` or
-        more, keeps the grid's own screened max rho below ``guard_rho`` and makes no line's loss worse above its
-        limit (the guard never trades one likely attack for another). The best, and
+        line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds
+        ``guard_limit`` (a loss that splits the grid counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`).
+        When do-nothing's is above 0, every pair shift (:func:`~submission.redispatch.shifts`) is screened under
+        the losses of the lines within :data:`GUARD_BAND` of the limit or above; one qualifies when it lowers the
+        excess by ``guard_gain`` or more, keeps the grid's own screened max rho below ``guard_rho`` and makes no
+        line's loss worse above the limit (the guard never trades one likely attack for another). The best, and
         it combined with the next best disjoint ones, are screened again; the lowest excess that still qualifies
         is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
@@ -174,17 +168,12 @@ class Pipeline:
         obs = step.obs
         lines, odds = self.watch.opponent.odds(obs)
         base = self._contingency_excess(step, [self.do_nothing], lines, odds)
-        if base is None:
+        if base is None or not base[1][0] > 0:
             return None, False
-        limits = self._limits(step, lines, base[0][0])
-        if limits is None:
-            return None, False
-        if not self._excess(base[0], odds, limits)[0] > 0:
-            return None, False
-        watched = base[0][0] > limits - GUARD_BAND
-        lines, odds, before, limits = lines[watched], odds[watched], base[0][:, watched], limits[watched]
-        target = self._excess(before, odds, limits)[0] - s.guard_gain
-        ceiling = np.maximum(before[0], limits) + GUARD_TOLERANCE
+        watched = base[0][0] > s.guard_limit - GUARD_BAND
+        lines, odds, before = lines[watched], odds[watched], base[0][:, watched]
+        target = self._excess(before, odds)[0] - s.guard_gain
+        ceiling = np.maximum(before[0], s.guard_limit) + GUARD_TOLERANCE
 
         def qualifies(scored: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
             cont, _, own = scored
@@ -192,7 +181,7 @@ class Pipeline:
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
         shifts = list(redispatch.shifts(obs, self.space, dn))
-        single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds, limits)
+        single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
         if single is None:
             return None, True
         ranks = np.where(qualifies(single) & (single[1] <= target), single[1], np.inf)
@@ -200,7 +189,7 @@ class Pipeline:
             return None, True
         best = shifts[int(np.argmin(ranks))]
         options = [(best[0], best[1]), *redispatch.combinations(shifts, ranks)]
-        combined = self._contingency_excess(step, [a for _, a in options], lines, odds, limits)
+        combined = self._contingency_excess(step, [a for _, a in options], lines, odds)
         if combined is None:
             return None, True
         fine = qualifies(combined)
@@ -209,50 +198,11 @@ class Pipeline:
             return None, True
         return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho), True
 
-    def _limits(self, step: Step, lines: np.ndarray, losses: np.ndarray) -> np.ndarray | None:
-        """Per attack line of ``lines``, the max rho after its loss above which the guard counts an excess:
-        ``guard_limit``; with ``guard_remedy``, min(``guard_limit``, ``guard_remedy`` + the line's *remedy gain*)
-        for each line whose loss (``losses``: do-nothing's max rho after it) is within :data:`GUARD_BAND` of
-        ``guard_remedy`` or above. The remedy gain is how far the best of the policy's top-K table topologies,
-        played with the loss, lowers max rho below do-nothing's after it (the corrective search's first answer to
-        that attack): a loss that no topology absorbs gets a limit near ``guard_remedy``. Gains are kept in the
-        watch for :data:`REMEDY_STEPS` steps on the same topology and line status. None: the rows are spent."""
-        s, watch, obs = self.settings, self.watch, step.obs
-        limits = np.full(lines.size, s.guard_limit, dtype=np.float64)
-        if s.guard_remedy is None:
-            return limits
-        key = np.asarray(obs.topo_vect, dtype=np.int8).tobytes() + np.asarray(obs.line_status, bool).tobytes()
-        need = np.flatnonzero(np.isfinite(losses) & (losses > s.guard_remedy - GUARD_BAND))
-
-        def fresh(line: int) -> bool:
-            got = watch.gains.get(line)
-            return got is not None and got[2] == key and watch.step - got[1] < REMEDY_STEPS
-
-        stale = [j for j in need if not fresh(int(lines[j]))]
-        if stale:
-            if self._rows_spent():
-                return None
-            table = self._table_candidates(obs, top_k(self.policy.scores(obs), s.k))
-            result = self.scorer.screen.score(
-                obs, [c.action for c in table], [c.table_index for c in table], [int(lines[j]) for j in stale],
-                next_dispatch=step.next_dispatch, approximate_redispatch=True,
-            )  # fmt: skip
-            self._count(int(result.n_rows))
-            usable = np.asarray(result.supported, dtype=bool) & np.isfinite(result.risk)
-            after = np.where(usable[:, None], result.contingency_risk, np.inf).min(axis=0, initial=np.inf)
-            for j, remedied in zip(stale, after, strict=True):
-                gain = float(losses[j] - remedied) if np.isfinite(remedied) else 0.0
-                watch.gains[int(lines[j])] = (max(gain, 0.0), watch.step, key)
-        for j in need:
-            limits[j] = min(s.guard_limit, s.guard_remedy + watch.gains[int(lines[j])][0])
-        return limits
-
     def _contingency_excess(
-        self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray, limits: np.ndarray | None = None
+        self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Per action: (max rho after losing each of ``lines``, the expected excess over ``limits``, its own
-        screened max rho); None when the screen cannot model this step or the rows are spent. Without ``limits``
-        the excess is that over ``guard_limit``."""
+        """Per action: (max rho after losing each of ``lines``, the expected excess over ``guard_limit``, its own
+        screened max rho); None when the screen cannot model this step or the rows are spent."""
         if self._rows_spent() or not actions:
             return None
         result = self.scorer.screen.score(
@@ -265,12 +215,11 @@ class Pipeline:
             return None
         cont = np.where(np.isinf(result.contingency_risk), risk.GAME_OVER_CONTINGENCY, result.contingency_risk)
         own = np.where(supported, np.asarray(result.risk, dtype=np.float64), np.nan)
-        limits = np.full(len(lines), self.settings.guard_limit) if limits is None else limits
-        return cont, np.where(supported, self._excess(cont, odds, limits), np.inf), own
+        return cont, np.where(supported, self._excess(cont, odds), np.inf), own
 
-    def _excess(self, cont: np.ndarray, odds: np.ndarray, limits: np.ndarray) -> np.ndarray:
-        """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over each line's limit."""
-        over = np.clip(np.nan_to_num(cont, nan=risk.GAME_OVER_CONTINGENCY) - limits[None, :], 0.0, None)
+    def _excess(self, cont: np.ndarray, odds: np.ndarray) -> np.ndarray:
+        """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over ``guard_limit``."""
+        over = np.clip(np.nan_to_num(cont, nan=risk.GAME_OVER_CONTINGENCY) - self.settings.guard_limit, 0.0, None)
         return over @ odds
 
     def _revert(self, step: Step) -> SearchResult | None:

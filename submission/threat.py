@@ -69,9 +69,6 @@ class Watch:
 
     def reset(self) -> None:
         self.step, self.attacked_window, self._status = -1, -1, None
-        #: per attack line, (how far the best table topology lowers max rho after its loss, the step it was
-        #: measured, the topology it was measured on): the guard's remedy gains (config ``guard_remedy``)
-        self.gains: dict[int, tuple[float, int, bytes]] = {}
 
     def update(self, obs: Any) -> None:
         """Record this step's observation: an attackable line connected before, now out with the attack's

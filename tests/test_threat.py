@@ -8,8 +8,6 @@ import pytest
 from helpers import MODELS, env
 
 from submission.loader import load_agent
-from submission.pipeline import GUARD_BAND, REMEDY_STEPS
-from submission.policy import top_k
 from submission.threat import Opponent, Watch
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -129,43 +127,6 @@ def test_guard_shifts_generation_away_from_the_likely_attack():
     assert after[1][0] < before[1][0] - 0.001  # the odds-weighted excess over the limit falls
     assert np.all(after[0][0] <= np.maximum(before[0][0], 1.0) + 1e-3)  # and no line's loss gets worse above it
     assert agent._decide(obs)[1] == found.label
-
-
-def test_a_loss_no_topology_absorbs_gets_a_lower_limit():
-    agent, obs = guarded_agent(guard_limit=1.4, guard_remedy=1.05)
-    pipeline, step = agent.pipeline, agent.pipeline.begin(obs)
-    lines, odds = agent.watch.opponent.odds(obs)
-    losses = pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)[0][0]
-    rows = pipeline.n_screened
-    limits = pipeline._limits(step, lines, losses)
-    assert pipeline.n_screened > rows and np.all((limits >= 1.05) & (limits <= 1.4))
-    # the corridor's loss (2.13 here) against the best of the policy's top-K topologies played with it
-    corridor = int(np.argmax(losses))
-    table = pipeline._table_candidates(obs, top_k(agent.policy.scores(obs), agent.settings.k))
-    result = agent.screen.score(
-        obs, [c.action for c in table], [c.table_index for c in table], [int(lines[corridor])],
-        next_dispatch=step.next_dispatch, approximate_redispatch=True,
-    )  # fmt: skip
-    remedied = np.min(np.where(np.isfinite(result.risk), result.contingency_risk[:, 0], np.inf))
-    assert losses[corridor] - remedied > 0.1  # topologies absorb part of it, not all
-    assert limits[corridor] == pytest.approx(min(1.4, 1.05 + losses[corridor] - remedied))
-    far = losses <= 1.05 - GUARD_BAND  # losses too light to matter keep guard_limit
-    assert far.any() and np.all(limits[far] == 1.4)
-    # kept for REMEDY_STEPS steps on the same topology, then measured again
-    rows = pipeline.n_screened
-    assert np.array_equal(pipeline._limits(step, lines, losses), limits) and pipeline.n_screened == rows
-    agent.watch.step += REMEDY_STEPS
-    pipeline._limits(step, lines, losses)
-    assert pipeline.n_screened > rows
-
-
-def test_guard_limits_without_guard_remedy_are_guard_limit():
-    agent, obs = guarded_agent(guard_limit=1.4)
-    step = agent.pipeline.begin(obs)
-    lines, _ = agent.watch.opponent.odds(obs)
-    rows = agent.pipeline.n_screened
-    assert np.all(agent.pipeline._limits(step, lines, np.full(lines.size, 2.0)) == 1.4)
-    assert agent.pipeline.n_screened == rows
 
 
 def test_guard_keeps_the_grid_below_guard_rho():
