@@ -138,12 +138,11 @@ class Pipeline:
         threshold for the last three)."""
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
-        guarding = False
         if found is None and s.guard_limit is not None:
-            found, guarding = self._guard(step)
+            found = self._guard(step)[0]
         if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
             found = self._revert(step)
-            if found is None and s.redispatch and not guarding:
+            if found is None and s.redispatch:
                 unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.space)]
                 found = self._confirm_all(step, unwind, s.revert_rho)
             if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
