@@ -38,7 +38,7 @@ if str(ROOT) not in sys.path:
 
 from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
-from submission.pipeline import _dispatching  # noqa: E402
+from submission.pipeline import dispatching  # noqa: E402
 from submission.rules import table_label, table_rows  # noqa: E402
 from training.scenarios import make_env  # noqa: E402
 
@@ -114,7 +114,7 @@ def screen_step(agent, env, obs, contingency: str | None, quiet_rho: float, firs
     line, among those that keep the grid itself below ``quiet_rho``), and every pair ranked, best first."""
     lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
     next_dispatch = None
-    if _dispatching(obs):  # the next step's setpoints are grid2op's optimiser's: do-nothing's simulation tells them
+    if dispatching(obs):  # the next step's setpoints are grid2op's optimiser's: do-nothing's simulation tells them
         next_dispatch = np.asarray(obs.simulate(env.action_space({}))[0].actual_dispatch, dtype=np.float64)
 
     def risk(actions: list) -> np.ndarray:

@@ -76,7 +76,9 @@ GUARD_BAND = 0.15
 GUARD_TOLERANCE = 1e-3
 
 
-def _dispatching(obs: Any) -> bool:
+def dispatching(obs: Any) -> bool:
+    """A redispatch is running: some generator's target or actual dispatch is not zero (the next step's setpoints
+    are then grid2op's optimiser's, which only a simulation tells)."""
     return bool(np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7))
 
 
@@ -114,7 +116,7 @@ class Pipeline:
             self.watch.update(obs)
         self.evaluate.stress = rules.maintenance_stress(obs, self.space, s.maintenance_horizon)
         due, next_dispatch, simulated = due_lines(obs, s.maintenance_horizon), None, None
-        if _dispatching(obs):
+        if dispatching(obs):
             simulated = self.evaluate(obs, self.do_nothing, maintenance=0.0)  # its maintenance risk: below
             last = self.evaluate.last_obs
             next_dispatch = None if last is None else np.asarray(last.actual_dispatch, dtype=np.float64)
@@ -139,7 +141,7 @@ class Pipeline:
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
         if found is None and s.guard_limit is not None:
-            found = self._guard(step)[0]
+            found = self._guard(step)
         if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
             found = self._revert(step)
             if found is None and s.redispatch:
@@ -149,8 +151,8 @@ class Pipeline:
                 found = self._lower_losses(step)
         return found
 
-    def _guard(self, step: Step) -> tuple[SearchResult | None, bool]:
-        """(a generation shift preparing for the attack still to come in this window, whether the grid needs one).
+    def _guard(self, step: Step) -> SearchResult | None:
+        """A generation shift preparing for the attack still to come in this window, or None.
 
         The *expected excess* of a grid is the sum over connected attack lines of the opponent's odds of taking the
         line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds
@@ -163,12 +165,12 @@ class Pipeline:
         is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
         if self.watch is None or screen is None or not self.watch.pending or self.evaluate.exhausted:
-            return None, False
+            return None
         obs = step.obs
         lines, odds = self.watch.opponent.odds(obs)
         base = self._contingency_excess(step, [self.do_nothing], lines, odds)
         if base is None or not base[1][0] > 0:
-            return None, False
+            return None
         watched = base[0][0] > s.guard_limit - GUARD_BAND
         lines, odds, before = lines[watched], odds[watched], base[0][:, watched]
         target = self._excess(before, odds)[0] - s.guard_gain
@@ -182,20 +184,20 @@ class Pipeline:
         shifts = list(redispatch.shifts(obs, self.space, dn))
         single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
         if single is None:
-            return None, True
+            return None
         ranks = np.where(qualifies(single) & (single[1] <= target), single[1], np.inf)
         if not np.isfinite(ranks).any():
-            return None, True
+            return None
         best = shifts[int(np.argmin(ranks))]
         options = [(best[0], best[1]), *redispatch.combinations(shifts, ranks)]
         combined = self._contingency_excess(step, [a for _, a in options], lines, odds)
         if combined is None:
-            return None, True
+            return None
         fine = qualifies(combined)
         pick = int(np.argmin(np.where(fine, combined[1], np.inf)))
         if not fine[pick]:
-            return None, True
-        return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho), True
+            return None
+        return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho)
 
     def _contingency_excess(
         self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray

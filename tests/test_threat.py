@@ -120,8 +120,8 @@ def test_guard_shifts_generation_away_from_the_likely_attack():
     assert step.quiet
     lines, odds = agent.watch.opponent.odds(obs)
     before = agent.pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)
-    found, guarding = agent.pipeline._guard(step)
-    assert guarding and found is not None and found.label.startswith("guard+shift:")
+    found = agent.pipeline._guard(step)
+    assert found is not None and found.label.startswith("guard+shift:")
     assert found.risk < 0.95
     after = agent.pipeline._contingency_excess(step, [found.action], lines, odds)
     assert after[1][0] < before[1][0] - 0.001  # the odds-weighted excess over the limit falls
@@ -131,15 +131,15 @@ def test_guard_shifts_generation_away_from_the_likely_attack():
 
 def test_guard_keeps_the_grid_below_guard_rho():
     agent, obs = guarded_agent()  # 0.9: no shift brings this first step's 0.918 below it
-    assert agent.pipeline._guard(agent.pipeline.begin(obs)) == (None, True)
+    assert agent.pipeline._guard(agent.pipeline.begin(obs)) is None
 
 
 def test_no_guard_once_the_windows_attack_has_come():
-    agent, obs = guarded_agent()
-    agent.watch.update(obs)
-    agent.watch.attacked_window = 0
+    agent, obs = guarded_agent(guard_rho=0.95)  # a shift qualifies here while the attack is to come (above)
     step = agent.pipeline.begin(obs)
-    assert agent.pipeline._guard(step) == (None, False)
+    assert agent.pipeline._guard(step) is not None
+    agent.watch.attacked_window = 0
+    assert agent.pipeline._guard(step) is None
 
 
 def test_guard_off_by_default():
