@@ -74,8 +74,6 @@ class Step:
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
 GUARD_TOLERANCE = 1e-3
-#: MW: a guard shift may leave the fleet this much less room than its schedule has (:meth:`Pipeline._keeps_room`)
-ROOM_TOLERANCE = 1e-3
 
 
 def dispatching(obs: Any) -> bool:
@@ -159,9 +157,8 @@ class Pipeline:
         The *expected excess* of a grid is the sum over connected attack lines of the opponent's odds of taking the
         line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds
         ``guard_limit`` (a loss that splits the grid counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`).
-        When do-nothing's is above 0, every pair shift (:func:`~submission.redispatch.shifts`) that leaves the
-        fleet the room its schedule has (:meth:`_keeps_room`) is screened under the losses of the lines within
-        :data:`GUARD_BAND` of the limit or above; one qualifies when it lowers the
+        When do-nothing's is above 0, every pair shift (:func:`~submission.redispatch.shifts`) is screened under
+        the losses of the lines within :data:`GUARD_BAND` of the limit or above; one qualifies when it lowers the
         excess by ``guard_gain`` or more, keeps the grid's own screened max rho below ``guard_rho`` and makes no
         line's loss worse above the limit (the guard never trades one likely attack for another). The best, and
         it combined with the next best disjoint ones, are screened again; the lowest excess that still qualifies
@@ -184,7 +181,7 @@ class Pipeline:
             return np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
-        shifts = [shift for shift in redispatch.shifts(obs, self.space, dn) if self._keeps_room(obs, shift[1])]
+        shifts = list(redispatch.shifts(obs, self.space, dn))
         single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
         if single is None:
             return None
@@ -192,8 +189,7 @@ class Pipeline:
         if not np.isfinite(ranks).any():
             return None
         best = shifts[int(np.argmin(ranks))]
-        combined = [option for option in redispatch.combinations(shifts, ranks) if self._keeps_room(obs, option[1])]
-        options = [(best[0], best[1]), *combined]
+        options = [(best[0], best[1]), *redispatch.combinations(shifts, ranks)]
         combined = self._contingency_excess(step, [a for _, a in options], lines, odds)
         if combined is None:
             return None
@@ -202,18 +198,6 @@ class Pipeline:
         if not fine[pick]:
             return None
         return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho)
-
-    def _keeps_room(self, obs: Any, action: Any) -> bool:
-        """Whether the redispatchable fleet, its production moved by ``action``'s redispatch, can still move as far
-        in one step, up and down, as it could at its schedule (the production less the dispatch held: what
-        do-nothing's fleet could), or gains room where it is short. Held dispatch pushes the other units towards
-        their limits; a schedule that then moves at full ramp asks the fleet for more than it has, a game over."""
-        gen_p = np.asarray(obs.gen_p, dtype=np.float64)
-        schedule = redispatch.fleet_room(self.space, gen_p - np.asarray(obs.actual_dispatch, dtype=np.float64))
-        before = redispatch.fleet_room(self.space, gen_p)
-        after = redispatch.fleet_room(self.space, gen_p + np.asarray(action.redispatch, dtype=np.float64))
-        sides = zip(after, schedule, before, strict=True)
-        return all(a >= n - ROOM_TOLERANCE or a > b + ROOM_TOLERANCE for a, n, b in sides)
 
     def _contingency_excess(
         self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray

@@ -4,8 +4,7 @@ This project's addition to SAS (not in the paper). For every ordered pair of red
 largest shift both ramps and limits allow this step is a candidate on top of the best topology found; the best
 disjoint shifts are then combined (one grid2op action may redispatch any number of generators);
 ``submission/pipeline.py`` scores and confirms them. Target dispatch persists in grid2op, so shifts repeated over
-a few steps accumulate; :func:`unwind` walks them back when the grid is safe again. Held dispatch also moves
-the fleet that must follow the schedule: :func:`fleet_room` tells how far it still can.
+a few steps accumulate; :func:`unwind` walks them back when the grid is safe again.
 """
 
 from __future__ import annotations
@@ -29,17 +28,6 @@ def room(obs: Any, action_space: Any) -> tuple[np.ndarray, np.ndarray]:
     up = np.minimum(np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_pmax) - p)
     down = np.minimum(np.asarray(action_space.gen_max_ramp_down), p - np.asarray(action_space.gen_pmin))
     return up, down
-
-
-def fleet_room(action_space: Any, gen_p: np.ndarray) -> tuple[float, float]:
-    """(up, down): how far (MW) the redispatchable fleet as a whole can move in one step from the production
-    ``gen_p``, every unit within its ramp and its limits. grid2op ends the game when the schedule's next step asks
-    the fleet for more than that (an "infeasible redispatching")."""
-    gens = np.asarray(action_space.gen_redispatchable, dtype=bool)
-    p = np.asarray(gen_p, dtype=np.float64)
-    up = np.minimum(action_space.gen_max_ramp_up, np.clip(action_space.gen_pmax - p, 0.0, None))[gens]
-    down = np.minimum(action_space.gen_max_ramp_down, np.clip(p - action_space.gen_pmin, 0.0, None))[gens]
-    return float(up.sum()), float(down.sum())
 
 
 def shifts(obs: Any, action_space: Any, base: SearchResult) -> Iterator[tuple[str, Any, tuple[int, int]]]:

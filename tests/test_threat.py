@@ -8,7 +8,6 @@ import pytest
 from helpers import MODELS, env
 
 from submission.loader import load_agent
-from submission.redispatch import fleet_room
 from submission.threat import Opponent, Watch
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -156,46 +155,3 @@ def test_a_guard_without_an_opponent_says_it_stays_off(caplog):
     with caplog.at_level(logging.WARNING, logger="submission.loader"):
         agent = load_agent(e.action_space, MODELS / TRACK1, parameters=e.parameters)  # shipped: guard_limit 1.4
     assert agent.watch is None and "guard stays off" in caplog.text
-
-
-def test_fleet_room_is_each_units_ramp_within_its_limits():
-    space = env(TRACK1).action_space
-    gens = np.flatnonzero(space.gen_redispatchable)
-    p = np.zeros(space.n_gen)
-    p[gens] = space.gen_pmax[gens] / 2
-    ramps = float(space.gen_max_ramp_up[gens].sum()), float(space.gen_max_ramp_down[gens].sum())
-    assert np.allclose(fleet_room(space, p), ramps)  # far from every limit: the whole ramp both ways
-    unit = gens[0]
-    p[unit] = space.gen_pmin[unit] + space.gen_max_ramp_down[unit] / 4  # a quarter of a ramp above its pmin
-    assert np.isclose(fleet_room(space, p)[1], ramps[1] - 0.75 * space.gen_max_ramp_down[unit])
-    assert np.isclose(fleet_room(space, p)[0], ramps[0])
-
-
-def held_below_schedule(space):
-    """An observation whose first redispatchable unit is held by dispatch a quarter of a ramp above its pmin, a
-    large one compensating far from its pmax, every unit scheduled at half its pmax."""
-    gens = np.flatnonzero(space.gen_redispatchable)
-    schedule = np.zeros(space.n_gen)
-    schedule[gens] = space.gen_pmax[gens] / 2
-    held, other = gens[0], gens[np.argmax(space.gen_pmax[gens])]
-    dispatch = np.zeros(space.n_gen)
-    dispatch[held] = space.gen_pmin[held] + space.gen_max_ramp_down[held] / 4 - schedule[held]
-    dispatch[other] = -dispatch[held]
-    return SimpleNamespace(gen_p=schedule + dispatch, actual_dispatch=dispatch), held, other, gens
-
-
-def test_guard_shifts_keep_the_room_the_schedule_has():
-    agent, _ = guarded_agent()
-    space = agent.pipeline.space
-    obs, held, other, gens = held_below_schedule(space)
-    far = [g for g in gens if g not in (held, other)][-2:]  # two units far from their limits
-
-    def shift(up, down, mw):
-        redispatch = np.zeros(space.n_gen)
-        redispatch[up], redispatch[down] = mw, -mw
-        return SimpleNamespace(redispatch=redispatch)
-
-    no_dispatch = SimpleNamespace(gen_p=obs.gen_p - obs.actual_dispatch, actual_dispatch=np.zeros(space.n_gen))
-    assert agent.pipeline._keeps_room(no_dispatch, shift(*far, 1.0))  # at its schedule, far from the limits
-    assert not agent.pipeline._keeps_room(obs, shift(*far, 1.0))  # short of the schedule's room: no more held
-    assert agent.pipeline._keeps_room(obs, shift(held, far[0], 1.0))  # a shift that gives the short unit room back
