@@ -39,15 +39,16 @@ def soon_in_maintenance(obs: Any, horizon: int) -> np.ndarray:
     return (t >= 0) & (t <= horizon) & ((t > 0) | (np.asarray(obs.duration_next_maintenance) > 0))
 
 
-def maintenance_stress(obs: Any, action_space: Any, horizon: int) -> Any | None:
-    """The disconnection of connected lines due for maintenance in 1..horizon steps, or None if there are none."""
+def maintenance_stress(obs: Any, action_space: Any, horizon: int) -> tuple[Any, ...] | None:
+    """One disconnection per connected line due for maintenance in 1..horizon steps (each a legal single action
+    where the rules allow one line status change a step, as track 1's do), or None if there are none."""
     if horizon <= 0:
         return None
     t = np.asarray(obs.time_next_maintenance)
     lines = np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status))
     if lines.size == 0:
         return None
-    return action_space({"set_line_status": [(int(line), -1) for line in lines]})
+    return tuple(action_space({"set_line_status": [(int(line), -1)]}) for line in lines)
 
 
 def reconnections(obs: Any, action_space: Any, maintenance_horizon: int) -> list[tuple[str, Any]]:

@@ -3,9 +3,9 @@
 A candidate is dropped when its simulation raises, reports an illegal or ambiguous action or an exception, ends
 the game, or yields a non-finite loading. Its risk (``submission/risk.py``) is the simulated max rho, or its
 maintenance risk when worse: the scorer's when it modelled the losses of the lines due for maintenance, else
-simulate's stress test (the candidate simulated again with those lines out). :func:`confirm` is the agent's only
-picker: the best-scored candidates and the rows the scorer could not model are simulated, and the winner among
-those that beat the baseline is returned.
+simulate's stress test (the candidate simulated again with each of those lines out, the worst counting).
+:func:`confirm` is the agent's only picker: the best-scored candidates and the rows the scorer could not model are
+simulated, and the winner among those that beat the baseline is returned.
 
 Every simulation of a step goes through one :class:`Evaluator`, which holds the step's :class:`Budget` (simulate
 calls and wall-clock time): once it is spent, nothing more is simulated and the best confirmed so far stands.
@@ -83,9 +83,10 @@ class Budget:
 class Evaluator:
     """Simulates candidates within the budget, counts calls and errors, runs the maintenance stress test.
 
-    ``stress`` (set each step by :meth:`start_step`) is the disconnection of the lines due for maintenance; a
-    candidate whose maintenance risk the scorer did not model is simulated again combined with it (when that is
-    not a legal single action, e.g. the candidate itself changes a line status, only the plain simulation counts).
+    ``stress`` (set each step by :meth:`start_step`) holds one disconnection per line due for maintenance; a
+    candidate whose maintenance risk the scorer did not model is simulated again combined with each (the worst
+    counts, as the screen's loss of each due line does; a combination that is not a legal single action, e.g. the
+    candidate itself changes a line status, is left out, and when all are, only the plain simulation counts).
     A simulation that raises drops the candidate and is counted in ``n_errors`` (the first traceback is kept in
     ``first_error``): it is never normal.
     """
@@ -153,18 +154,20 @@ class Evaluator:
         return risk.combined(own, maintenance)
 
     def stress_test(self, obs: Any, action: Any) -> float:
-        """The maintenance risk by simulation (NaN when it cannot be told: no line due, not a legal action, or no
-        budget)."""
-        if self.stress is None:
-            return math.nan
-        try:
-            combined = action + self.stress
-        except Exception:
-            return math.nan
-        stressed = self.simulate(obs, combined)
-        if stressed is None or rejected(stressed[2]):
-            return math.nan
-        return risk.stressed(stressed[1], stressed[0].rho)
+        """The maintenance risk by simulation: the worst of ``action`` with each due line out (NaN when it cannot
+        be told: no line due, no combination a legal action, or no budget)."""
+        found = math.nan
+        for stress in self.stress or ():
+            try:
+                combined = action + stress
+            except Exception:
+                continue
+            stressed = self.simulate(obs, combined)
+            if stressed is None:
+                break
+            if not rejected(stressed[2]):
+                found = float(np.fmax(found, risk.stressed(stressed[1], stressed[0].rho)))
+        return found
 
 
 @dataclass

@@ -114,7 +114,7 @@ def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
             "robust+stress": ([0.9], False, ok_info()),
         }
     )
-    ev = Evaluator(stress="stress")
+    ev = Evaluator(stress=("stress",))
     assert ev(obs, Act("fragile")) == GAME_OVER_CONTINGENCY
     assert ev(obs, Act("robust")) == pytest.approx(0.9)
     cands = [Candidate("fragile", Act("fragile")), Candidate("robust", Act("robust"))]
@@ -127,7 +127,28 @@ def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
 
 def test_stress_combination_that_is_illegal_falls_back_to_plain_risk():
     obs = StressObs({"reco": ([0.7], False, ok_info()), "reco+stress": ([0.1], False, ok_info(is_illegal=True))})
-    assert Evaluator(stress="stress")(obs, Act("reco")) == pytest.approx(0.7)
+    assert Evaluator(stress=("stress",))(obs, Act("reco")) == pytest.approx(0.7)
+
+
+class PerLineObs(FakeObs):
+    """``simulate`` of ``action + stress`` answers ``<action>+<stress>``."""
+
+    def simulate(self, action):
+        return super().simulate(f"{action[0]}+{action[1]}" if isinstance(action, tuple) else action)
+
+
+def test_each_line_due_is_a_stress_of_its_own_and_the_worst_counts():
+    """Two lines due: each is lost on its own (one line status change a step is what the rules allow, as the
+    screen's loss of each due line is), the worst counting; an illegal combination is left out."""
+    obs = PerLineObs({
+        "topo": ([0.6], False, ok_info()), "topo+l1": ([0.7], False, ok_info()), "topo+l2": ([0.9], False, ok_info()),
+        "reco": ([0.5], False, ok_info()), "reco+l1": ([0.8], False, ok_info()),
+        "reco+l2": ([0.1], False, ok_info(is_illegal=True)),
+    })  # fmt: skip
+    ev = Evaluator(stress=("l1", "l2"))
+    assert ev(obs, Act("topo")) == pytest.approx(0.9)
+    assert ev(obs, Act("reco")) == pytest.approx(0.8)
+    assert obs.calls == ["topo", "topo+l1", "topo+l2", "reco", "reco+l1", "reco+l2"]
 
 
 def test_budget_of_calls_stops_the_search_and_keeps_the_best_so_far():
@@ -248,7 +269,31 @@ def test_an_unmodelled_row_is_judged_by_its_simulation_and_the_stress_test():
                         "topo": ([0.85], False, ok_info())})  # fmt: skip
     cands = [Candidate("reco", Act("reco")), Candidate("topo", Act("topo"))]
     info = Scored(np.array([np.nan, 0.9]), np.array([np.nan, 10.0]), np.array([np.nan, 0.9]))  # topo: modelled
-    ev = Evaluator(stress="stress")
+    ev = Evaluator(stress=("stress",))
     found = confirm(obs, cands, info, ev, 0.95, 3, 1).best
     assert found is not None and found.label == "reco" and found.risk == pytest.approx(0.80)
     assert obs.calls == ["topo", "reco", "reco+stress"]  # the modelled row needs no stress simulation
+
+
+def test_two_lines_due_on_track1_are_stressed_one_at_a_time():
+    """Track 1 allows one line status change a step, so disconnecting both due lines in one action is illegal
+    (the stress test used to say nothing then); each alone is legal, and losing both is worse than either."""
+    from helpers import env
+
+    from submission.rules import maintenance_stress
+
+    e = env("l2rpn_neurips_2020_track1")
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    lines = np.argsort(-obs.rho)[:2]  # the two most loaded lines, both connected
+    obs.time_next_maintenance[:] = -1
+    obs.time_next_maintenance[lines] = 5
+    stress = maintenance_stress(obs, e.action_space, 12)
+    assert len(stress) == 2
+    both = e.action_space({"set_line_status": [(int(line), -1) for line in lines]})
+    assert obs.simulate(both)[3]["is_illegal"]
+    ev, alone = Evaluator(stress=stress), []
+    for one in stress:
+        sim, _, done, info = obs.simulate(one)
+        assert not info["is_illegal"]
+        alone.append(GAME_OVER_CONTINGENCY if done else float(sim.rho.max()))
+    assert ev.stress_test(obs, e.action_space({})) == pytest.approx(max(alone))
