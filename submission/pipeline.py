@@ -82,13 +82,6 @@ def dispatching(obs: Any) -> bool:
     return bool(np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7))
 
 
-def due_lines(obs: Any, horizon: int) -> list[int]:
-    """The connected lines whose maintenance starts within ``horizon`` steps: every candidate is judged under
-    their loss too."""
-    t = np.asarray(obs.time_next_maintenance)
-    return [int(x) for x in np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status, dtype=bool))]
-
-
 class Pipeline:
     """The stages of one act(), on one scorer and one :class:`~submission.search.Evaluator` (the step's budget)."""
 
@@ -114,8 +107,8 @@ class Pipeline:
         s, dn = self.settings, [Candidate("do-nothing", self.do_nothing)]
         if self.watch is not None:
             self.watch.update(obs)
-        self.evaluate.stress = rules.maintenance_stress(obs, self.space, s.maintenance_horizon)
-        due, next_dispatch, simulated = due_lines(obs, s.maintenance_horizon), None, None
+        due, next_dispatch, simulated = rules.due_lines(obs, s.maintenance_horizon), None, None
+        self.evaluate.stress = rules.maintenance_stress(self.space, due)
         if dispatching(obs):
             simulated = self.evaluate(obs, self.do_nothing, maintenance=0.0)  # its maintenance risk: below
             last = self.evaluate.last_obs

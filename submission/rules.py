@@ -39,16 +39,17 @@ def soon_in_maintenance(obs: Any, horizon: int) -> np.ndarray:
     return (t >= 0) & (t <= horizon) & ((t > 0) | (np.asarray(obs.duration_next_maintenance) > 0))
 
 
-def maintenance_stress(obs: Any, action_space: Any, horizon: int) -> tuple[Any, ...] | None:
-    """One disconnection per connected line due for maintenance in 1..horizon steps (each a legal single action
-    where the rules allow one line status change a step, as track 1's do), or None if there are none."""
-    if horizon <= 0:
-        return None
+def due_lines(obs: Any, horizon: int) -> list[int]:
+    """The connected lines whose maintenance starts within ``horizon`` steps (none for a horizon of 0): every
+    candidate is judged under their loss too."""
     t = np.asarray(obs.time_next_maintenance)
-    lines = np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status))
-    if lines.size == 0:
-        return None
-    return tuple(action_space({"set_line_status": [(int(line), -1)]}) for line in lines)
+    return [int(x) for x in np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status, dtype=bool))]
+
+
+def maintenance_stress(action_space: Any, due: list[int]) -> tuple[Any, ...] | None:
+    """One disconnection per line of ``due`` (:func:`due_lines`; each a legal single action where the rules allow
+    one line status change a step, as track 1's do), or None if there are none."""
+    return tuple(action_space({"set_line_status": [(line, -1)]}) for line in due) or None
 
 
 def reconnections(obs: Any, action_space: Any, maintenance_horizon: int) -> list[tuple[str, Any]]:

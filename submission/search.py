@@ -154,8 +154,9 @@ class Evaluator:
         return risk.combined(own, maintenance)
 
     def stress_test(self, obs: Any, action: Any) -> float:
-        """The maintenance risk by simulation: the worst of ``action`` with each due line out (NaN when it cannot
-        be told: no line due, no combination a legal action, or no budget)."""
+        """The maintenance risk by simulation: the worst of ``action`` with each due line out, over those simulated
+        before the budget ran out (NaN when it cannot be told: no line due, no combination a legal action, or no
+        budget)."""
         found = math.nan
         for stress in self.stress or ():
             try:

@@ -277,17 +277,18 @@ def test_an_unmodelled_row_is_judged_by_its_simulation_and_the_stress_test():
 
 def test_two_lines_due_on_track1_are_stressed_one_at_a_time():
     """Track 1 allows one line status change a step, so disconnecting both due lines in one action is illegal
-    (the stress test used to say nothing then); each alone is legal, and losing both is worse than either."""
+    (the stress test used to say nothing then); each alone is legal, and the worst of the two counts."""
     from helpers import env
 
-    from submission.rules import maintenance_stress
+    from submission.rules import due_lines, maintenance_stress
 
     e = env("l2rpn_neurips_2020_track1")
     obs = e.reset(seed=0, options={"time serie id": 0})
     lines = np.argsort(-obs.rho)[:2]  # the two most loaded lines, both connected
     obs.time_next_maintenance[:] = -1
     obs.time_next_maintenance[lines] = 5
-    stress = maintenance_stress(obs, e.action_space, 12)
+    assert sorted(due_lines(obs, 12)) == sorted(int(x) for x in lines) and due_lines(obs, 0) == []
+    stress = maintenance_stress(e.action_space, due_lines(obs, 12))
     assert len(stress) == 2
     both = e.action_space({"set_line_status": [(int(line), -1) for line in lines]})
     assert obs.simulate(both)[3]["is_illegal"]
