@@ -41,6 +41,7 @@ class Settings:
     guard_limit: float | None
     guard_rho: float
     guard_gain: float
+    guard_remedy: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -53,6 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -74,6 +76,9 @@ class Step:
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
 GUARD_TOLERANCE = 1e-3
+#: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
+#: the line status changes
+REMEDY_STEPS = 12
 
 
 def dispatching(obs: Any) -> bool:
@@ -148,12 +153,16 @@ class Pipeline:
         """A generation shift preparing for the attack still to come in this window, or None.
 
         The *expected excess* of a grid is the sum over connected attack lines of the opponent's odds of taking the
-        line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds
-        ``guard_limit`` (a loss that splits the grid counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`).
-        When do-nothing's is above 0, every pair shift (:func:`~submission.redispatch.shifts`) is screened under
-        the losses of the lines within :data:`GUARD_BAND` of the limit or above; one qualifies when it lowers the
+        line (:meth:`~submission.threat.Opponent.odds`) times how far max rho after losing it exceeds the line's
+        limit (:meth:`_limits`: ``guard_limit``, lower for a loss no topology absorbs; a loss that splits the grid
+        counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`). With ``guard_remedy`` the odds are each row's own
+        (the opponent's draw on the row's screened flows: a shift that unloads one line is charged for the draw it
+        moves onto the others) and the shifts keep both generators a ramp from their limits
+        (:func:`~submission.redispatch.shifts` with ``reserve``). When do-nothing's is above 0, every pair shift is
+        screened under the
+        losses of the lines within :data:`GUARD_BAND` of their limit or above; one qualifies when it lowers the
         excess by ``guard_gain`` or more, keeps the grid's own screened max rho below ``guard_rho`` and makes no
-        line's loss worse above the limit (the guard never trades one likely attack for another). The best, and
+        line's loss worse above its limit (the guard never trades one likely attack for another). The best, and
         it combined with the next best disjoint ones, are screened again; the lowest excess that still qualifies
         is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
@@ -161,21 +170,29 @@ class Pipeline:
             return None
         obs = step.obs
         lines, odds = self.watch.opponent.odds(obs)
-        base = self._contingency_excess(step, [self.do_nothing], lines, odds)
-        if base is None or not base[1][0] > 0:
+        # with guard_remedy, each row is weighed by the odds its own flows give (all connected attack lines count)
+        odds_of = (lines, np.ones(lines.size, dtype=bool)) if s.guard_remedy is not None else None
+        base = self._contingency_excess(step, [self.do_nothing], lines, odds, odds_of=odds_of)
+        if base is None:
             return None
-        watched = base[0][0] > s.guard_limit - GUARD_BAND
-        lines, odds, before = lines[watched], odds[watched], base[0][:, watched]
-        target = self._excess(before, odds)[0] - s.guard_gain
-        ceiling = np.maximum(before[0], s.guard_limit) + GUARD_TOLERANCE
+        limits = self._limits(step, lines, base[0][0])
+        if limits is None:
+            return None
+        if not self._excess(base[0], base[3], limits)[0] > 0:
+            return None
+        watched = base[0][0] > limits - GUARD_BAND
+        odds_of = None if odds_of is None else (lines, watched)
+        lines, odds, before, limits = lines[watched], odds[watched], base[0][:, watched], limits[watched]
+        target = self._excess(before, base[3][:, watched], limits)[0] - s.guard_gain
+        ceiling = np.maximum(before[0], limits) + GUARD_TOLERANCE
 
-        def qualifies(scored: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
-            cont, _, own = scored
+        def qualifies(scored: tuple[np.ndarray, ...]) -> np.ndarray:
+            cont, _, own, _ = scored
             return np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
-        shifts = list(redispatch.shifts(obs, self.space, dn))
-        single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds)
+        shifts = list(redispatch.shifts(obs, self.space, dn, reserve=s.guard_remedy is not None))
+        single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds, limits, odds_of)
         if single is None:
             return None
         ranks = np.where(qualifies(single) & (single[1] <= target), single[1], np.inf)
@@ -183,7 +200,7 @@ class Pipeline:
             return None
         best = shifts[int(np.argmin(ranks))]
         options = [(best[0], best[1]), *redispatch.combinations(shifts, ranks)]
-        combined = self._contingency_excess(step, [a for _, a in options], lines, odds)
+        combined = self._contingency_excess(step, [a for _, a in options], lines, odds, limits, odds_of)
         if combined is None:
             return None
         fine = qualifies(combined)
@@ -192,11 +209,58 @@ class Pipeline:
             return None
         return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho)
 
+    def _limits(self, step: Step, lines: np.ndarray, losses: np.ndarray) -> np.ndarray | None:
+        """Per attack line of ``lines``, the max rho after its loss above which the guard counts an excess:
+        ``guard_limit``; with ``guard_remedy``, min(``guard_limit``, ``guard_remedy`` + the line's *remedy gain*)
+        for each line whose loss (``losses``: do-nothing's max rho after it) is within :data:`GUARD_BAND` of
+        ``guard_remedy`` or above. The remedy gain is how far the best of the policy's top-K table topologies,
+        played with the loss, lowers max rho below do-nothing's after it (the corrective search's first answer to
+        that attack): a loss that no topology absorbs gets a limit near ``guard_remedy``. Gains are kept in the
+        watch for :data:`REMEDY_STEPS` steps on the same topology and line status. None: the rows are spent."""
+        s, watch, obs = self.settings, self.watch, step.obs
+        limits = np.full(lines.size, s.guard_limit, dtype=np.float64)
+        if s.guard_remedy is None:
+            return limits
+        key = np.asarray(obs.topo_vect, dtype=np.int8).tobytes() + np.asarray(obs.line_status, bool).tobytes()
+        need = np.flatnonzero(np.isfinite(losses) & (losses > s.guard_remedy - GUARD_BAND))
+
+        def fresh(line: int) -> bool:
+            got = watch.gains.get(line)
+            return got is not None and got[2] == key and watch.step - got[1] < REMEDY_STEPS
+
+        stale = [j for j in need if not fresh(int(lines[j]))]
+        if stale:
+            if self._rows_spent():
+                return None
+            table = self._table_candidates(obs, top_k(self.policy.scores(obs), s.k))
+            result = self.scorer.screen.score(
+                obs, [c.action for c in table], [c.table_index for c in table], [int(lines[j]) for j in stale],
+                next_dispatch=step.next_dispatch, approximate_redispatch=True,
+            )  # fmt: skip
+            self._count(int(result.n_rows))
+            usable = np.asarray(result.supported, dtype=bool) & np.isfinite(result.risk)
+            after = np.where(usable[:, None], result.contingency_risk, np.inf).min(axis=0, initial=np.inf)
+            for j, remedied in zip(stale, after, strict=True):
+                gain = float(losses[j] - remedied) if np.isfinite(remedied) else 0.0
+                watch.gains[int(lines[j])] = (max(gain, 0.0), watch.step, key)
+        for j in need:
+            limits[j] = min(s.guard_limit, s.guard_remedy + watch.gains[int(lines[j])][0])
+        return limits
+
     def _contingency_excess(
-        self, step: Step, actions: list, lines: np.ndarray, odds: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """Per action: (max rho after losing each of ``lines``, the expected excess over ``guard_limit``, its own
-        screened max rho); None when the screen cannot model this step or the rows are spent."""
+        self,
+        step: Step,
+        actions: list,
+        lines: np.ndarray,
+        odds: np.ndarray,
+        limits: np.ndarray | None = None,
+        odds_of: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        """Per action: (max rho after losing each of ``lines``, the expected excess over ``limits``, its own
+        screened max rho, the odds weighing it); None when the screen cannot model this step or the rows are spent.
+        Without ``limits`` the excess is that over ``guard_limit``. The odds are ``odds`` for every row; with
+        ``odds_of`` (the connected attack lines, the mask of ``lines`` among them), each row's own: the opponent's
+        draw on the row's screened flows (:meth:`~submission.threat.Opponent.row_odds`)."""
         if self._rows_spent() or not actions:
             return None
         result = self.scorer.screen.score(
@@ -209,12 +273,19 @@ class Pipeline:
             return None
         cont = np.where(np.isinf(result.contingency_risk), risk.GAME_OVER_CONTINGENCY, result.contingency_risk)
         own = np.where(supported, np.asarray(result.risk, dtype=np.float64), np.nan)
-        return cont, np.where(supported, self._excess(cont, odds), np.inf), own
+        limits = np.full(len(lines), self.settings.guard_limit) if limits is None else limits
+        weights = np.tile(odds, (len(actions), 1))
+        if odds_of is not None and result.rho is not None:
+            modelled = np.isfinite(result.rho).any(axis=1)
+            row_odds = self.watch.opponent.row_odds(result.rho, odds_of[0])[:, odds_of[1]]
+            weights[modelled] = row_odds[modelled]
+        return cont, np.where(supported, self._excess(cont, weights, limits), np.inf), own, weights
 
-    def _excess(self, cont: np.ndarray, odds: np.ndarray) -> np.ndarray:
-        """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over ``guard_limit``."""
-        over = np.clip(np.nan_to_num(cont, nan=risk.GAME_OVER_CONTINGENCY) - self.settings.guard_limit, 0.0, None)
-        return over @ odds
+    def _excess(self, cont: np.ndarray, odds: np.ndarray, limits: np.ndarray) -> np.ndarray:
+        """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over each line's limit
+        (``odds``: one vector for every row, or one row each)."""
+        over = np.clip(np.nan_to_num(cont, nan=risk.GAME_OVER_CONTINGENCY) - limits[None, :], 0.0, None)
+        return (over * odds).sum(axis=1)
 
     def _revert(self, step: Step) -> SearchResult | None:
         """The best revert to the reference topology; with ``revert_loss_margin``, only among those whose screened

@@ -22,18 +22,23 @@ MIN_SHIFT_MW = 0.5
 MAX_COMBINED = 3
 
 
-def room(obs: Any, action_space: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Per generator, how far (MW) it may move up and down this step: its ramp, bounded by its limits."""
+def room(obs: Any, action_space: Any, reserve: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Per generator, how far (MW) it may move up and down this step: its ramp, bounded by its limits; with
+    ``reserve``, by its limits less one ramp (the generator can still move a whole ramp either way afterwards)."""
     p = np.asarray(obs.gen_p, dtype=np.float64)
-    up = np.minimum(np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_pmax) - p)
-    down = np.minimum(np.asarray(action_space.gen_max_ramp_down), p - np.asarray(action_space.gen_pmin))
+    ramp_up, ramp_down = np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_max_ramp_down)
+    up = np.minimum(ramp_up, np.asarray(action_space.gen_pmax) - p - (ramp_up if reserve else 0.0))
+    down = np.minimum(ramp_down, p - np.asarray(action_space.gen_pmin) - (ramp_down if reserve else 0.0))
     return up, down
 
 
-def shifts(obs: Any, action_space: Any, base: SearchResult) -> Iterator[tuple[str, Any, tuple[int, int]]]:
-    """``(label, base action + shift, (up, down))`` for every ordered pair of redispatchable generators."""
+def shifts(
+    obs: Any, action_space: Any, base: SearchResult, reserve: bool = False
+) -> Iterator[tuple[str, Any, tuple[int, int]]]:
+    """``(label, base action + shift, (up, down))`` for every ordered pair of redispatchable generators (with
+    ``reserve``, each shift keeps both generators a ramp from their limits: :func:`room`)."""
     gens = np.flatnonzero(np.asarray(action_space.gen_redispatchable))
-    up, down = room(obs, action_space)
+    up, down = room(obs, action_space, reserve)
     names = action_space.name_gen
     for g_up in gens:
         for g_down in gens:

@@ -41,13 +41,15 @@ def _warn_once(why: str) -> None:
 class ScreenResult:
     """Per candidate: ``risk`` (max rho; NaN unsupported, inf game over), ``losses`` (MW: generation minus loads),
     ``supported``, ``contingency_risk`` (candidates x contingencies: max rho after also losing that line; inf when
-    it diverges or splits the grid); ``n_rows``: the rows power-flowed (contingencies and protection trips too)."""
+    it diverges or splits the grid); ``n_rows``: the rows power-flowed (contingencies and protection trips too);
+    ``rho``: each modelled candidate's rho per line after the protections (None: no candidate was modelled)."""
 
     risk: np.ndarray
     losses: np.ndarray
     supported: np.ndarray
     contingency_risk: np.ndarray
     n_rows: int = 0
+    rho: np.ndarray | None = None
 
     @classmethod
     def unsupported(cls, n: int, n_contingencies: int) -> ScreenResult:
@@ -349,4 +351,6 @@ class Screen:
         contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # a line the row loses anyway
         contingency[pair_k, pair_j] = risk[idx.size :]
         result.contingency_risk[idx] = contingency
+        result.rho = np.full((len(rows), rho.shape[1]), np.nan)
+        result.rho[idx] = rho[: idx.size]
         return result

@@ -59,6 +59,16 @@ class Opponent:
         total = float(weight.sum())
         return lines, (weight / total if total > 0 else np.zeros(lines.size))
 
+    def row_odds(self, rho: np.ndarray, lines: np.ndarray) -> np.ndarray:
+        """Per row of ``rho`` (rows x grid lines: a candidate's flows), the odds of each of ``lines`` (attackable
+        and connected) as the opponent would draw them on those flows; a row without finite flows gets zeros."""
+        position = {int(line): i for i, line in enumerate(self.lines)}
+        norm = self.normalization[[position[int(line)] for line in lines]]
+        weight = np.atleast_2d(np.asarray(rho, dtype=np.float64))[:, lines] / norm
+        weight = np.where(np.isfinite(weight), weight, 0.0)
+        total = weight.sum(axis=1, keepdims=True)
+        return np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
+
 
 class Watch:
     """Follows one episode, one observation a step: whether the current window's attack has come yet."""
@@ -69,6 +79,9 @@ class Watch:
 
     def reset(self) -> None:
         self.step, self.attacked_window, self._status = -1, -1, None
+        #: per attack line, (how far the best table topology lowers max rho after its loss, the step it was
+        #: measured, the topology it was measured on): the guard's remedy gains (config ``guard_remedy``)
+        self.gains: dict[int, tuple[float, int, bytes]] = {}
 
     def update(self, obs: Any) -> None:
         """Record this step's observation: an attackable line connected before, now out with the attack's

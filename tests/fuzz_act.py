@@ -43,7 +43,7 @@ CONFIGS = {
     "eager+redispatch": {"rho_threshold": 0.0, "redispatch": True, "widen_rho": 1.0, "k": 5},
     "screened": {"rho_threshold": 0.0, "screen": True, "redispatch": True, "shift_confirm": 2},
     "shipped+screen": {"screen": True},
-    "guarded": {"screen": True, "redispatch": True, "guard_limit": 0.5, "guard_rho": 2.0},
+    "guarded": {"screen": True, "redispatch": True, "guard_limit": 0.5, "guard_rho": 2.0, "guard_remedy": 0.3},
 }
 
 

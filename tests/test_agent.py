@@ -168,6 +168,22 @@ def test_redispatch_shifts_move_generation_between_two_generators():
         assert label.startswith("do-nothing+shift:")
 
 
+def test_reserved_shifts_keep_a_ramp_from_the_limits():
+    e = env(CASE14)
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    base = SimpleNamespace(action=e.action_space({}), label="do-nothing")
+    space = e.action_space
+    gen = int(np.flatnonzero(space.gen_redispatchable)[0])
+    obs.gen_p[gen] = space.gen_pmax[gen] - space.gen_max_ramp_up[gen] / 2  # half a ramp below its pmax
+    ups = {pair[0] for *_, pair in redispatch_shifts(obs, space, base)}
+    reserved = list(redispatch_shifts(obs, space, base, reserve=True))
+    assert gen in ups and reserved and gen not in {up for *_, (up, _) in reserved}
+    for _, action, (up, down) in reserved:
+        after = obs.gen_p + np.asarray(action.redispatch)
+        assert after[up] <= space.gen_pmax[up] - space.gen_max_ramp_up[up] + 1e-6
+        assert after[down] >= space.gen_pmin[down] + space.gen_max_ramp_down[down] - 1e-6
+
+
 def test_redispatch_unwind_goes_back_towards_zero():
     e = env(CASE14)
     obs = e.reset(seed=0, options={"time serie id": 0})

@@ -8,6 +8,10 @@ import pytest
 from helpers import MODELS, env
 
 from submission.loader import load_agent
+from submission.pipeline import GUARD_BAND, REMEDY_STEPS
+from submission.policy import top_k
+from submission.redispatch import shifts as redispatch_shifts
+from submission.search import SearchResult
 from submission.threat import Opponent, Watch
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -129,6 +133,43 @@ def test_guard_shifts_generation_away_from_the_likely_attack():
     assert agent._decide(obs)[1] == found.label
 
 
+def test_a_loss_no_topology_absorbs_gets_a_lower_limit():
+    agent, obs = guarded_agent(guard_limit=1.4, guard_remedy=1.05)
+    pipeline, step = agent.pipeline, agent.pipeline.begin(obs)
+    lines, odds = agent.watch.opponent.odds(obs)
+    losses = pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)[0][0]
+    rows = pipeline.n_screened
+    limits = pipeline._limits(step, lines, losses)
+    assert pipeline.n_screened > rows and np.all((limits >= 1.05) & (limits <= 1.4))
+    # the corridor's loss (2.13 here) against the best of the policy's top-K topologies played with it
+    corridor = int(np.argmax(losses))
+    table = pipeline._table_candidates(obs, top_k(agent.policy.scores(obs), agent.settings.k))
+    result = agent.screen.score(
+        obs, [c.action for c in table], [c.table_index for c in table], [int(lines[corridor])],
+        next_dispatch=step.next_dispatch, approximate_redispatch=True,
+    )  # fmt: skip
+    remedied = np.min(np.where(np.isfinite(result.risk), result.contingency_risk[:, 0], np.inf))
+    assert losses[corridor] - remedied > 0.1  # topologies absorb part of it, not all
+    assert limits[corridor] == pytest.approx(min(1.4, 1.05 + losses[corridor] - remedied))
+    far = losses <= 1.05 - GUARD_BAND  # losses too light to matter keep guard_limit
+    assert far.any() and np.all(limits[far] == 1.4)
+    # kept for REMEDY_STEPS steps on the same topology, then measured again
+    rows = pipeline.n_screened
+    assert np.array_equal(pipeline._limits(step, lines, losses), limits) and pipeline.n_screened == rows
+    agent.watch.step += REMEDY_STEPS
+    pipeline._limits(step, lines, losses)
+    assert pipeline.n_screened > rows
+
+
+def test_guard_limits_without_guard_remedy_are_guard_limit():
+    agent, obs = guarded_agent(guard_limit=1.4)
+    step = agent.pipeline.begin(obs)
+    lines, _ = agent.watch.opponent.odds(obs)
+    rows = agent.pipeline.n_screened
+    assert np.all(agent.pipeline._limits(step, lines, np.full(lines.size, 2.0)) == 1.4)
+    assert agent.pipeline.n_screened == rows
+
+
 def test_guard_keeps_the_grid_below_guard_rho():
     agent, obs = guarded_agent()  # 0.9: no shift brings this first step's 0.918 below it
     assert agent.pipeline._guard(agent.pipeline.begin(obs)) is None
@@ -155,3 +196,33 @@ def test_a_guard_without_an_opponent_says_it_stays_off(caplog):
     with caplog.at_level(logging.WARNING, logger="submission.loader"):
         agent = load_agent(e.action_space, MODELS / TRACK1, parameters=e.parameters)  # shipped: guard_limit 1.4
     assert agent.watch is None and "guard stays off" in caplog.text
+
+
+def test_row_odds_are_the_opponents_draw_on_each_rows_flows():
+    e = env(TRACK1)
+    opponent = Opponent.from_env(e)
+    obs = e.reset(seed=0, options={"time serie id": 1})
+    lines, odds = opponent.odds(obs)
+    rho = np.asarray(obs.rho, dtype=np.float64)
+    got = opponent.row_odds(np.vstack([rho, 2 * rho, np.full(rho.size, np.nan)]), lines)
+    assert np.allclose(got[0], odds) and np.allclose(got[1], odds) and np.all(got[2] == 0)
+    unloaded = rho.copy()
+    unloaded[lines[0]] /= 2  # unloading one attack line moves its share of the draw onto the others
+    moved = opponent.row_odds(unloaded, lines)[0]
+    assert moved[0] < odds[0] and np.all(moved[1:] > odds[1:]) and moved.sum() == pytest.approx(1.0)
+
+
+def test_guard_remedy_weighs_each_shift_by_the_odds_of_its_own_flows():
+    agent, obs = guarded_agent(guard_limit=1.4, guard_remedy=1.05)
+    pipeline, step = agent.pipeline, agent.pipeline.begin(obs)
+    lines, odds = agent.watch.opponent.odds(obs)
+    base = SearchResult(agent.do_nothing, "guard", np.inf, 0)
+    shifts = [action for _, action, _ in redispatch_shifts(obs, agent.action_space, base)]
+    every = np.ones(lines.size, dtype=bool)
+    cont, excess, own, weights = pipeline._contingency_excess(step, shifts, lines, odds, odds_of=(lines, every))
+    modelled = np.isfinite(own)
+    assert modelled.sum() > 10 and np.allclose(weights[modelled].sum(axis=1), 1.0)
+    assert np.abs(weights[modelled] - odds).max() > 1e-3  # the shifts move the draw
+    assert np.allclose(excess[modelled], (np.clip(cont - 1.4, 0, None) * weights)[modelled].sum(axis=1))
+    fixed = pipeline._contingency_excess(step, shifts, lines, odds)  # without odds_of: today's odds for every row
+    assert np.allclose(fixed[3], odds)
