@@ -1,79 +1,83 @@
-"""benchmarks/same_attacks.py: an opponent that attacks a given schedule, and the agent against do-nothing under it."""
+"""evaluation.same_attacks: a scheduled opponent makes exactly the given attacks, and a logged episode replays
+exactly under its own attacks (track 1's august with seed 7, where do-nothing is lost at step 27)."""
+
+from __future__ import annotations
 
 import json
-import shutil
+from pathlib import Path
 
+import numpy as np
 import pytest
 from grid2op.Agent import DoNothingAgent
-from helpers import SUBMISSION, env
 
-from benchmarks.attack_pairs import attacks
-from benchmarks.same_attacks import main, scheduled_env, shorter_episodes, under
-from training import configure
+import evaluate
+from evaluation import same_attacks
+from training import scenarios
 
 TRACK1 = "l2rpn_neurips_2020_track1"
+DO_NOTHING = """from grid2op.Agent import DoNothingAgent
 
 
-@pytest.fixture(scope="module")
-def forced():
-    return scheduled_env(TRACK1, env(TRACK1))
+def make_agent(env, this_directory_path):
+    return DoNothingAgent(env.action_space)
+"""
 
 
-def test_the_scheduled_opponent_attacks_its_schedule_and_nothing_else(forced):
-    do_nothing = DoNothingAgent(forced.action_space)
-    line = forced.name_line.tolist().index("48_50_136")
-    forced._oppSpace.opponent.schedule = {5: "48_50_136"}
-    obs = forced.reset(seed=0, options={"time serie id": 0})
-    for step in range(1, 7):
-        obs, *_ = forced.step(do_nothing.act(obs, 0.0, False))
-        assert bool(obs.line_status[line]) == (step < 5), step
-    duration = int(env(TRACK1)._opponent_attack_duration)
-    assert obs.time_before_cooldown_line[line] >= duration - 2  # out for the real opponent's duration
-    # a whole august episode: the attacks seen are the schedule's (under() raises otherwise), none when it is empty
-    assert under(forced, do_nothing, 0, 0, [(5, "48_50_136"), (300, "62_63_160")]) > 300
-    forced._oppSpace.opponent.schedule = {}
-    end, seen = attacks(forced, do_nothing, 0, 0)
-    assert seen == [] and end > 0
+def scheduled_env(schedule: list) -> object:
+    return same_attacks.scheduled_env(TRACK1, scenarios.make_env(TRACK1).get_kwargs(), schedule)
 
 
-def test_do_nothing_under_its_own_attacks_ends_where_the_real_opponent_ends_it(forced):
-    # february seed 7: the real opponent attacks 62_63_160 at step 18 and do-nothing ends at step 21 (docs/results.md)
-    real = env(TRACK1)
-    do_nothing = DoNothingAgent(real.action_space)
-    end, schedule = attacks(real, do_nothing, 7, 1)
-    assert schedule and schedule[0][1] == "62_63_160"
-    assert under(forced, do_nothing, 7, 1, schedule) == end
+def test_the_scheduled_attack_and_no_other_is_made() -> None:
+    env = scheduled_env([(2, "48_50_136", 3)])  # a cut that overloads nothing: no line trips after it
+    line = list(env.name_line).index("48_50_136")
+    obs = env.reset(seed=0, options={"time serie id": 0})
+    agent, status, attacked = DoNothingAgent(env.action_space), [obs.line_status.copy()], []
+    for _ in range(8):
+        obs, _, done, info = env.step(agent.act(obs, 0.0, False))
+        assert not done
+        status.append(obs.line_status.copy())
+        attacked.append(
+            np.flatnonzero(info["opponent_attack_line"]).tolist() if info["opponent_attack_line"] is not None else []
+        )
+    env.close()
+    status = np.array(status)
+    assert status[:3, line].all() and not status[3:, line].any()  # cut on the observation of step 2, kept out
+    assert attacked == [[], [], [line], [line], [line], [], [], []]  # for exactly its duration
+    assert status[:, np.arange(status.shape[1]) != line].all()  # nothing else went out
 
 
-def test_shorter_episodes_are_those_before_do_nothing_and_a_bad_file_is_named(tmp_path):
-    good = tmp_path / "a.json"
-    good.write_text(json.dumps({"episodes": [
-        {"seed": 7, "scenario": 1, "steps": 24, "total_steps": 864, "do_nothing_steps": 21},
-        {"seed": 8, "scenario": 1, "steps": 20, "total_steps": 864, "do_nothing_steps": 21},
-    ]}))  # fmt: skip
-    assert [e["seed"] for e in shorter_episodes([good])] == [8]
-    bad = tmp_path / "b.json"
-    bad.write_text("{}")
-    with pytest.raises(SystemExit, match="b.json: not an evaluate.py --json file"):
-        shorter_episodes([bad])
+def test_an_unknown_line_is_named() -> None:
+    with pytest.raises(Exception, match="no_such_line"):
+        scheduled_env([(2, "no_such_line", 3)])
 
 
-def test_an_env_without_an_attacking_opponent_is_refused():
-    with pytest.raises(SystemExit, match="attacks no lines"):
-        scheduled_env("l2rpn_case14_sandbox", env("l2rpn_case14_sandbox"))
+@pytest.mark.slow  # an evaluate.py run with logs, then four replays: ~25 s
+def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) -> None:
+    package = tmp_path / "submission"
+    package.mkdir()
+    (package / "__init__.py").write_text(DO_NOTHING)
+    argv = ["--submission", str(package), "--env", TRACK1, "--seeds", "7", "--max-step", "30"]
+    assert evaluate.main([*argv, "--logs", str(tmp_path / "logs"), "--json", str(tmp_path / "r.json")]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["episodes"][0]["steps"] == 27  # august, lost
+    logs = tmp_path / "logs" / "seed_7"
+    out = tmp_path / "same.json"
+    rc = same_attacks.main(["--env", TRACK1, "--logs", str(logs), "--submission", str(package), "--max-step", "30",
+                            "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    result = json.loads(out.read_text())
+    assert result["attacks"]["submission"] == result["attacks"]["do-nothing"] == [[17, "62_63_160", 48]]
+    for steps in result["players"].values():
+        assert steps == {"logged": 27, "own_attacks": 27, "other_attacks": 27}
 
 
-@pytest.mark.slow
-def test_main_prints_the_four_replays(tmp_path, capsys):
-    # the one-step agent (the guard off) on february seed 7: lost at step 24 after the attack at 18, do-nothing at 21
-    one_step = tmp_path / "submission"
-    shutil.copytree(SUBMISSION, one_step, ignore=shutil.ignore_patterns("__pycache__"))
-    model = one_step / "models" / TRACK1
-    assert configure.main(["--model-dir", str(model), "--unset", "guard_limit", "--why", "test"]) == 0
-    main(["--seed", "7", "--scenario", "1", "--submission", str(one_step)])
-    out = capsys.readouterr().out
-    row = next(line for line in out.splitlines() if line.startswith("| 7 |"))
-    cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2].startswith("24: 62_63_160 (18)") and cells[3].startswith("21: 62_63_160 (18)")
-    assert int(cells[4]) == 21 and int(cells[5]) == 24  # the same attack both ways: the same ends
-    assert "episodes; the agent ends before do-nothing under the agent's attacks in" in out
+def test_a_folder_without_both_players_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert same_attacks.main(["--env", TRACK1, "--logs", str(tmp_path)]) == 2
+    assert "not an evaluate.py --logs seed folder" in capsys.readouterr().err
+
+
+def test_a_folder_without_a_seed_in_its_name_asks_for_one(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    logs = tmp_path / "episode"
+    for who in same_attacks.PLAYERS:
+        (logs / who).mkdir(parents=True)
+    assert same_attacks.main(["--env", TRACK1, "--logs", str(logs)]) == 2
+    assert "give --seed" in capsys.readouterr().err
