@@ -60,12 +60,12 @@ class Settings:
 
 @dataclass
 class Step:
-    """One observation as the stages see it: the lines due for maintenance, the next step's dispatch (while one
+    """One observation as the stages see it: the outages maintenance brings soon, the next step's dispatch (while one
     runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
     screened losses, and whether the step is quiet (no line at or above the threshold, now or after do-nothing)."""
 
     obs: Any
-    due: list[int]
+    due: list[tuple[int, ...]]
     next_dispatch: np.ndarray | None
     do_nothing: float | None
     losses: float
@@ -373,7 +373,12 @@ class Pipeline:
 
     # -- score, then confirm -----------------------------------------------------------------------------------------
     def _score(
-        self, obs: Any, candidates: list[Candidate], due: list[int], next_dispatch: Any, approximate: bool = False
+        self,
+        obs: Any,
+        candidates: list[Candidate],
+        due: list[tuple[int, ...]],
+        next_dispatch: Any,
+        approximate: bool = False,
     ) -> Scored:
         if self._rows_spent():
             return Scored.unknown(len(candidates))

@@ -2,8 +2,9 @@
 
 A candidate's risk is the highest line loading (max rho) after it, as ``obs.simulate`` or the screen predicts it for
 the next step; a game over, a diverged power flow or a non-finite loading is infinitely risky. While lines are due
-for maintenance within the horizon, the risk is the worse of that and the max rho under the loss of each of them
-(a topology that only holds while they are in service loses); a loss that ends the game counts
+for maintenance within the horizon, the risk is the worse of that and the max rho under each outage they bring
+(lines whose maintenance runs at the same time lost together; a topology that only holds while they are in service
+loses); a loss that ends the game counts
 :data:`GAME_OVER_CONTINGENCY`: worse than any loading a grid survives, but finite, so that a candidate surviving
 it always wins and two that do not still compare by their own loading. Between candidates within a margin of the
 lowest risk, the lower Joule losses win (the score pays for them).
@@ -36,7 +37,7 @@ def rows_max_rho(rho: np.ndarray) -> np.ndarray:
 
 
 def maintenance(contingency: np.ndarray) -> np.ndarray:
-    """Per row, the worst max rho over the losses of the lines due for maintenance (0 without any; a loss that ends
+    """Per row, the worst max rho over the outages planned maintenance brings (0 without any; a loss that ends
     the game counts :data:`GAME_OVER_CONTINGENCY`); NaN where a loss was not modelled: that row's maintenance
     risk is then for ``obs.simulate`` to tell (:func:`stressed`), never a made-up number."""
     cont = np.asarray(contingency, dtype=np.float64)

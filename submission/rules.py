@@ -39,17 +39,33 @@ def soon_in_maintenance(obs: Any, horizon: int) -> np.ndarray:
     return (t >= 0) & (t <= horizon) & ((t > 0) | (np.asarray(obs.duration_next_maintenance) > 0))
 
 
-def due_lines(obs: Any, horizon: int) -> list[int]:
-    """The connected lines whose maintenance starts within ``horizon`` steps (none for a horizon of 0): every
-    candidate is judged under their loss too."""
+def due_lines(obs: Any, horizon: int) -> list[tuple[int, ...]]:
+    """The outages planned maintenance brings within ``horizon`` steps (none for a horizon of 0): for each step at
+    which a connected line's maintenance starts, the connected lines that are then in maintenance together (those
+    starting on the same step, and those started earlier whose maintenance still runs). Every candidate is judged
+    under each outage too: two lines that leave together are lost together (track 1's august takes 44_45_126 and
+    41_48_131 out on the same step)."""
     t = np.asarray(obs.time_next_maintenance)
-    return [int(x) for x in np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status, dtype=bool))]
+    length = np.maximum(np.asarray(obs.duration_next_maintenance), 1)
+    due = np.flatnonzero((t > 0) & (t <= horizon) & np.asarray(obs.line_status, dtype=bool))
+    outages: list[tuple[int, ...]] = []
+    for start in sorted({int(t[line]) for line in due}):
+        outage = tuple(int(m) for m in due if t[m] <= start < t[m] + length[m])
+        if outage not in outages:
+            outages.append(outage)
+    return outages
 
 
-def maintenance_stress(action_space: Any, due: list[int]) -> tuple[Any, ...] | None:
-    """One disconnection per line of ``due`` (:func:`due_lines`; each a legal single action where the rules allow
-    one line status change a step, as track 1's do), or None if there are none."""
-    return tuple(action_space({"set_line_status": [(line, -1)]}) for line in due) or None
+def maintenance_stress(action_space: Any, due: list[tuple[int, ...]]) -> tuple[tuple[Any, ...], ...] | None:
+    """Per outage of ``due`` (:func:`due_lines`), the ways ``obs.simulate`` can play it: its lines disconnected in
+    one action, then (where the rules allow one line status change a step, as track 1's do, and the first is
+    illegal) each of its lines alone. None if there are none."""
+    stress = []
+    for outage in due:
+        single = tuple(action_space({"set_line_status": [(line, -1)]}) for line in outage)
+        joint = action_space({"set_line_status": [(line, -1) for line in outage]})
+        stress.append(single if len(outage) == 1 else (joint, *single))
+    return tuple(stress) or None
 
 
 def reconnections(obs: Any, action_space: Any, maintenance_horizon: int) -> list[tuple[str, Any]]:

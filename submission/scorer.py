@@ -1,7 +1,7 @@
 """The agent's scorer: what is known of each candidate before ``obs.simulate`` judges it (../shared/DESIGN.md).
 
 The scorer is pluggable. :class:`ScreenScorer` runs the screen (``submission/screen.py``: one batched lightsim2grid
-power flow of every candidate on the next step's forecast, also under the loss of each line due for maintenance).
+power flow of every candidate on the next step's forecast, also under each outage planned maintenance brings).
 :class:`NullScorer` models nothing: every candidate goes to simulate, which makes the agent the paper's search
 (without lightsim2grid, or with config ``"screen": false``) through the same code.
 """
@@ -49,7 +49,7 @@ class Scored:
 class NullScorer:
     """Models nothing: every candidate is unknown and goes to ``obs.simulate``."""
 
-    def score(self, obs: Any, candidates: list[Candidate], due: list[int], **_: Any) -> tuple[Scored, int]:
+    def score(self, obs: Any, candidates: list[Candidate], due: list[tuple[int, ...]], **_: Any) -> tuple[Scored, int]:
         return Scored.unknown(len(candidates)), 0
 
 
@@ -63,12 +63,12 @@ class ScreenScorer:
         self,
         obs: Any,
         candidates: list[Candidate],
-        due: list[int],
+        due: list[tuple[int, ...]],
         next_dispatch: np.ndarray | None = None,
         approximate_redispatch: bool = False,
     ) -> tuple[Scored, int]:
-        """(what the screen says of ``candidates``, rows power-flowed). ``due``: the lines due for maintenance;
-        ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a dispatch runs;
+        """(what the screen says of ``candidates``, rows power-flowed). ``due``: the outages planned maintenance
+        brings; ``next_dispatch``: do-nothing's simulated ``actual_dispatch`` while a dispatch runs;
         ``approximate_redispatch``: rank shifts under a running dispatch as if grid2op played them as asked."""
         actions, table_index = [c.action for c in candidates], [c.table_index for c in candidates]
         result = self.screen.score(

@@ -40,9 +40,10 @@ def _warn_once(why: str) -> None:
 @dataclass
 class ScreenResult:
     """Per candidate: ``risk`` (max rho; NaN unsupported, inf game over), ``losses`` (MW: generation minus loads),
-    ``supported``, ``contingency_risk`` (candidates x contingencies: max rho after also losing that line; inf when
-    it diverges or splits the grid); ``n_rows``: the rows power-flowed (contingencies and protection trips too);
-    ``rho``: each modelled candidate's rho per line after the protections (None: no candidate was modelled)."""
+    ``supported``, ``contingency_risk`` (candidates x contingencies: max rho after also losing that outage's
+    lines; inf when it diverges or splits the grid); ``n_rows``: the rows power-flowed (contingencies and
+    protection trips too); ``rho``: each modelled candidate's rho per line after the protections (None: no
+    candidate was modelled)."""
 
     risk: np.ndarray
     losses: np.ndarray
@@ -153,7 +154,7 @@ class Screen:
         obs: Any,
         actions: list,
         table_index: list[int | None] | None = None,
-        contingencies: Sequence[int] = (),
+        contingencies: Sequence[int | Sequence[int]] = (),
         next_dispatch: np.ndarray | None = None,
         approximate_redispatch: bool = False,
     ) -> ScreenResult:
@@ -163,7 +164,8 @@ class Screen:
             obs: the current observation (its simulator's backend must be a LightSimBackend).
             actions: grid2op actions: topologies, reconnections, reverts, balanced redispatch shifts.
             table_index: per action, its index in the table given to ``build`` (its conversion is reused), or None.
-            contingencies: lines; ``contingency_risk[:, j]`` is the risk after also losing ``contingencies[j]``.
+            contingencies: outages, each a line or lines lost together; ``contingency_risk[:, j]`` is the risk after
+                also losing ``contingencies[j]``.
             next_dispatch: do-nothing's simulated ``actual_dispatch``: while a dispatch runs it gives the next step's
                 generator setpoints, which are grid2op's optimiser's (without it every row is unsupported: the
                 screen never simulates, the agent's budget does).
@@ -171,9 +173,10 @@ class Screen:
                 it as asked (its optimiser spreads it over other generators: rho off by 1e-3 to 5e-3); good enough
                 to rank shifts that simulate then confirms. Off, such rows are unsupported.
         """
-        n, lines = len(actions), [int(c) for c in contingencies]
-        if any(not 0 <= c < len(obs.line_status) for c in lines):
-            raise ValueError(f"contingencies {lines} name lines this grid does not have")
+        n = len(actions)
+        lines = [(int(c),) if np.ndim(c) == 0 else tuple(int(x) for x in c) for c in contingencies]
+        if any(not outage or not all(0 <= x < len(obs.line_status) for x in outage) for outage in lines):
+            raise ValueError(f"contingencies {lines} name lines this grid does not have (or none)")
         if table_index is not None and len(table_index) != n:
             raise ValueError(f"{len(table_index)} table indices for {n} actions")
         try:
@@ -331,8 +334,8 @@ class Screen:
         low, high, new_p = state.gen_room[0][moved], state.gen_room[1][moved], (state.gen_set + redispatch)[moved]
         return bool(np.all(self._space.gen_redispatchable[moved]) and np.all((new_p >= low) & (new_p <= high)))
 
-    def _run(self, state: State, rows: list[Row | None], lines: list[int]) -> ScreenResult:
-        """The modelled rows, and each (row, contingency) pair whose line the row keeps, in one batch."""
+    def _run(self, state: State, rows: list[Row | None], lines: list[tuple[int, ...]]) -> ScreenResult:
+        """The modelled rows, and each (row, outage) pair whose lines the row keeps one of, in one batch."""
         plan, game_over, status = self._classify(state, rows)
         result = ScreenResult.unsupported(len(rows), len(lines))
         result.risk[game_over] = result.losses[game_over] = np.inf
@@ -340,15 +343,20 @@ class Screen:
         idx = np.flatnonzero(plan)
         if idx.size == 0:
             return result
-        pair_k, pair_j = np.nonzero(status[idx][:, lines]) if lines else (np.zeros(0, int), np.zeros(0, int))
+        # an outage counts for a row that keeps one of its lines at least; the lines the row keeps are lost
+        member = np.zeros((len(lines), state.status.size), dtype=bool)
+        for j, outage in enumerate(lines):
+            member[j, list(outage)] = True
+        kept = status[idx].astype(bool)
+        pair_k, pair_j = np.nonzero(kept.astype(np.int32) @ member.T.astype(np.int32))
         batch = [rows[i] for i in idx] + [rows[idx[k]] for k in pair_k]
         lost = np.zeros((len(batch), state.status.size), dtype=bool)
-        lost[idx.size + np.arange(pair_k.size), np.asarray(lines, dtype=int)[pair_j]] = True
+        lost[idx.size :] = member[pair_j] & kept[pair_k]
         rho, losses, result.n_rows = self._flows.simulate(state, batch, lost)
         risk = np.where(np.isnan(rho).all(axis=1), np.nan, rows_max_rho(rho))
         result.risk[idx], result.losses[idx], result.supported[idx] = risk[: idx.size], losses[: idx.size], True
         result.supported[idx] &= ~np.isnan(risk[: idx.size])
-        contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # a line the row loses anyway
+        contingency = np.repeat(risk[: idx.size, None], len(lines), axis=1)  # lines the row loses anyway
         contingency[pair_k, pair_j] = risk[idx.size :]
         result.contingency_risk[idx] = contingency
         result.rho = np.full((len(rows), rho.shape[1]), np.nan)

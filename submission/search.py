@@ -3,7 +3,7 @@
 A candidate is dropped when its simulation raises, reports an illegal or ambiguous action or an exception, ends
 the game, or yields a non-finite loading. Its risk (``submission/risk.py``) is the simulated max rho, or its
 maintenance risk when worse: the scorer's when it modelled the losses of the lines due for maintenance, else
-simulate's stress test (the candidate simulated again with each of those lines out, the worst counting).
+simulate's stress test (the candidate simulated again with each outage's lines out, the worst counting).
 :func:`confirm` is the agent's only picker: the best-scored candidates and the rows the scorer could not model are
 simulated, and the winner among those that beat the baseline is returned.
 
@@ -83,10 +83,11 @@ class Budget:
 class Evaluator:
     """Simulates candidates within the budget, counts calls and errors, runs the maintenance stress test.
 
-    ``stress`` (set each step by :meth:`start_step`) holds one disconnection per line due for maintenance; a
-    candidate whose maintenance risk the scorer did not model is simulated again combined with each (the worst
-    counts, as the screen's loss of each due line does; a combination that is not a legal single action, e.g. the
-    candidate itself changes a line status, is left out, and when all are, only the plain simulation counts).
+    ``stress`` (set each step by :meth:`start_step`; :func:`~submission.rules.maintenance_stress`) holds, per
+    outage planned maintenance brings, the disconnections that play it; a candidate whose maintenance risk the
+    scorer did not model is simulated again combined with each outage (the worst counts, as the screen's outages
+    do; a combination that is not a legal action, e.g. the candidate itself changes a line status, is left out,
+    and when all are, only the plain simulation counts).
     A simulation that raises drops the candidate and is counted in ``n_errors`` (the first traceback is kept in
     ``first_error``): it is never normal.
     """
@@ -154,21 +155,32 @@ class Evaluator:
         return risk.combined(own, maintenance)
 
     def stress_test(self, obs: Any, action: Any) -> float:
-        """The maintenance risk by simulation: the worst of ``action`` with each due line out, over those simulated
-        before the budget ran out (NaN when it cannot be told: no line due, no combination a legal action, or no
-        budget)."""
+        """The maintenance risk by simulation: the worst of ``action`` under each outage of the stress test, over
+        those simulated before the budget ran out (NaN when it cannot be told: no line due, no combination a legal
+        action, or no budget). An outage of several lines is simulated in one action; where the rules refuse that,
+        each of its lines alone counts instead."""
         found = math.nan
-        for stress in self.stress or ():
-            try:
-                combined = action + stress
-            except Exception:
-                continue
-            stressed = self.simulate(obs, combined)
-            if stressed is None:
-                break
-            if not rejected(stressed[2]):
-                found = float(np.fmax(found, risk.stressed(stressed[1], stressed[0].rho)))
+        for ways in self.stress or ():
+            for way in ways:
+                value = self._stressed(obs, action, way)
+                if value is None:
+                    return found  # the budget is spent
+                found = float(np.fmax(found, value))
+                if len(ways) > 1 and way is ways[0] and not math.isnan(value):
+                    break  # the whole outage in one action was legal: its lines alone are not needed
         return found
+
+    def _stressed(self, obs: Any, action: Any, stress: Any) -> float | None:
+        """``action`` combined with one stress, simulated: its maintenance risk, NaN when the combination is not a
+        legal action, None when the budget is spent."""
+        try:
+            combined = action + stress
+        except Exception:
+            return math.nan
+        stressed = self.simulate(obs, combined)
+        if stressed is None:
+            return None
+        return math.nan if rejected(stressed[2]) else risk.stressed(stressed[1], stressed[0].rho)
 
 
 @dataclass

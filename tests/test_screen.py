@@ -16,6 +16,7 @@ from submission.actions import ActionTable
 from submission.risk import max_rho
 from submission.screen import Screen
 from tests.helpers import MODELS, env
+from training.scenarios import make_env
 
 TRACK1 = "l2rpn_neurips_2020_track1"
 CASE14 = "l2rpn_case14_sandbox"
@@ -156,11 +157,12 @@ def test_reconnection_on_its_last_bus_and_reverts(track1):
     assert not fresh.score(obs, [reconnect]).supported[0]
 
 
-def lose_line(space, action, line):
-    """``action`` then the loss of ``line``, as one grid2op action (a bus set on one of its ends is dropped)."""
+def lose_line(space, action, *lines):
+    """``action`` then the loss of ``lines``, as one grid2op action (a bus set on one of their ends is dropped)."""
     set_bus = np.asarray(action.set_bus).copy()
-    set_bus[[space.line_or_pos_topo_vect[line], space.line_ex_pos_topo_vect[line]]] = 0
-    return space({"set_bus": set_bus, "set_line_status": [(int(line), -1)]})
+    for line in lines:
+        set_bus[[space.line_or_pos_topo_vect[line], space.line_ex_pos_topo_vect[line]]] = 0
+    return space({"set_bus": set_bus, "set_line_status": [(int(line), -1) for line in lines]})
 
 
 def test_contingency_columns_match_simulate_of_the_line_loss(case14):
@@ -180,6 +182,34 @@ def test_contingency_columns_match_simulate_of_the_line_loss(case14):
                 assert result.contingency_risk[i, j] == pytest.approx(truth, abs=1e-5)
             compared += 1
     assert compared >= 10
+
+
+def test_an_outage_of_lines_lost_together_matches_simulate_of_both_losses(case14):
+    """Lines whose maintenance starts on the same step are one contingency: the screen loses them together, as
+    obs.simulate does with both disconnected (in an env whose rules allow two line status changes a step); a single
+    line given as an int or a one-line tuple is the same column."""
+    _, table, screen = case14
+    params = env(CASE14).parameters
+    params.MAX_LINE_STATUS_CHANGED = 2
+    relaxed = make_env(CASE14, param=params)
+    obs = stepped(relaxed, 2, [None])
+    pair = tuple(int(c) for c in np.argsort(-obs.rho)[:2])
+    actions = [relaxed.action_space(), *table.actions[:12]]
+    result = screen.score(obs, actions, [None, *range(12)], contingencies=[pair, pair[0], (pair[0],)])
+    np.testing.assert_allclose(result.contingency_risk[:, 1], result.contingency_risk[:, 2], atol=1e-9)
+    compared = differs = 0
+    for i, action in enumerate(actions):
+        both = lose_line(relaxed.action_space, action, *pair)
+        truth = simulated(obs, both)
+        if truth is None or not result.supported[i]:
+            continue
+        assert np.isinf(truth) == np.isinf(result.contingency_risk[i, 0])
+        if np.isfinite(truth):
+            assert result.contingency_risk[i, 0] == pytest.approx(truth, abs=1e-5)
+        differs += not np.isclose(result.contingency_risk[i, 0], result.contingency_risk[i, 1], atol=1e-3)
+        compared += 1
+    assert compared >= 10 and differs >= 10  # both lost is not the first one lost
+    relaxed.close()
 
 
 def test_lines_maintenance_takes_out_next_step_are_out_in_every_row(track1):

@@ -114,7 +114,7 @@ def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
             "robust+stress": ([0.9], False, ok_info()),
         }
     )
-    ev = Evaluator(stress=("stress",))
+    ev = Evaluator(stress=(("stress",),))
     assert ev(obs, Act("fragile")) == GAME_OVER_CONTINGENCY
     assert ev(obs, Act("robust")) == pytest.approx(0.9)
     cands = [Candidate("fragile", Act("fragile")), Candidate("robust", Act("robust"))]
@@ -127,7 +127,7 @@ def test_stress_test_makes_a_topology_that_only_holds_with_the_line_lose():
 
 def test_stress_combination_that_is_illegal_falls_back_to_plain_risk():
     obs = StressObs({"reco": ([0.7], False, ok_info()), "reco+stress": ([0.1], False, ok_info(is_illegal=True))})
-    assert Evaluator(stress=("stress",))(obs, Act("reco")) == pytest.approx(0.7)
+    assert Evaluator(stress=(("stress",),))(obs, Act("reco")) == pytest.approx(0.7)
 
 
 class PerLineObs(FakeObs):
@@ -137,18 +137,32 @@ class PerLineObs(FakeObs):
         return super().simulate(f"{action[0]}+{action[1]}" if isinstance(action, tuple) else action)
 
 
-def test_each_line_due_is_a_stress_of_its_own_and_the_worst_counts():
-    """Two lines due: each is lost on its own (one line status change a step is what the rules allow, as the
-    screen's loss of each due line is), the worst counting; an illegal combination is left out."""
+def test_each_outage_is_a_stress_of_its_own_and_the_worst_counts():
+    """Two lines due at different steps: each outage is lost on its own, the worst counting; an illegal
+    combination is left out."""
     obs = PerLineObs({
         "topo": ([0.6], False, ok_info()), "topo+l1": ([0.7], False, ok_info()), "topo+l2": ([0.9], False, ok_info()),
         "reco": ([0.5], False, ok_info()), "reco+l1": ([0.8], False, ok_info()),
         "reco+l2": ([0.1], False, ok_info(is_illegal=True)),
     })  # fmt: skip
-    ev = Evaluator(stress=("l1", "l2"))
+    ev = Evaluator(stress=(("l1",), ("l2",)))
     assert ev(obs, Act("topo")) == pytest.approx(0.9)
     assert ev(obs, Act("reco")) == pytest.approx(0.8)
     assert obs.calls == ["topo", "topo+l1", "topo+l2", "reco", "reco+l1", "reco+l2"]
+
+
+def test_an_outage_of_two_lines_is_simulated_whole_and_else_line_by_line():
+    """Two lines leaving on the same step are one outage: simulated in one action where that is legal (its lines
+    alone are then not simulated), else (one line status change a step) each line alone, the worst counting."""
+    obs = PerLineObs({
+        "topo": ([0.6], False, ok_info()), "topo+both": ([1.3], False, ok_info()),
+        "reco": ([0.5], False, ok_info()), "reco+both": ([0.1], False, ok_info(is_illegal=True)),
+        "reco+l1": ([0.8], False, ok_info()), "reco+l2": ([0.7], True, ok_info()),
+    })  # fmt: skip
+    ev = Evaluator(stress=(("both", "l1", "l2"),))
+    assert ev(obs, Act("topo")) == pytest.approx(1.3)
+    assert ev(obs, Act("reco")) == GAME_OVER_CONTINGENCY  # l2 alone ends the game
+    assert obs.calls == ["topo", "topo+both", "reco", "reco+both", "reco+l1", "reco+l2"]
 
 
 def test_budget_of_calls_stops_the_search_and_keeps_the_best_so_far():
@@ -269,15 +283,16 @@ def test_an_unmodelled_row_is_judged_by_its_simulation_and_the_stress_test():
                         "topo": ([0.85], False, ok_info())})  # fmt: skip
     cands = [Candidate("reco", Act("reco")), Candidate("topo", Act("topo"))]
     info = Scored(np.array([np.nan, 0.9]), np.array([np.nan, 10.0]), np.array([np.nan, 0.9]))  # topo: modelled
-    ev = Evaluator(stress=("stress",))
+    ev = Evaluator(stress=(("stress",),))
     found = confirm(obs, cands, info, ev, 0.95, 3, 1).best
     assert found is not None and found.label == "reco" and found.risk == pytest.approx(0.80)
     assert obs.calls == ["topo", "reco", "reco+stress"]  # the modelled row needs no stress simulation
 
 
-def test_two_lines_due_on_track1_are_stressed_one_at_a_time():
-    """Track 1 allows one line status change a step, so disconnecting both due lines in one action is illegal
-    (the stress test used to say nothing then); each alone is legal, and the worst of the two counts."""
+def test_two_lines_due_together_on_track1_are_one_outage_stressed_one_at_a_time():
+    """Two lines whose maintenance starts on the same step are one outage (the screen loses them together). Track 1
+    allows one line status change a step, so disconnecting both in one action is illegal (the stress test used to
+    say nothing then): each alone is legal, and the worst of the two counts."""
     from helpers import env
 
     from submission.rules import due_lines, maintenance_stress
@@ -287,14 +302,32 @@ def test_two_lines_due_on_track1_are_stressed_one_at_a_time():
     lines = np.argsort(-obs.rho)[:2]  # the two most loaded lines, both connected
     obs.time_next_maintenance[:] = -1
     obs.time_next_maintenance[lines] = 5
-    assert sorted(due_lines(obs, 12)) == sorted(int(x) for x in lines) and due_lines(obs, 0) == []
+    obs.duration_next_maintenance[lines] = 12
+    assert due_lines(obs, 12) == [tuple(sorted(int(x) for x in lines))] and due_lines(obs, 0) == []
     stress = maintenance_stress(e.action_space, due_lines(obs, 12))
-    assert len(stress) == 2
-    both = e.action_space({"set_line_status": [(int(line), -1) for line in lines]})
-    assert obs.simulate(both)[3]["is_illegal"]
+    assert len(stress) == 1 and len(stress[0]) == 3  # the outage whole, then its lines alone
+    assert obs.simulate(stress[0][0])[3]["is_illegal"]
     ev, alone = Evaluator(stress=stress), []
-    for one in stress:
+    for one in stress[0][1:]:
         sim, _, done, info = obs.simulate(one)
         assert not info["is_illegal"]
         alone.append(GAME_OVER_CONTINGENCY if done else float(sim.rho.max()))
     assert ev.stress_test(obs, e.action_space({})) == pytest.approx(max(alone))
+
+
+def test_due_lines_are_the_outages_maintenance_brings():
+    """One outage per step on which a connected line's maintenance starts: the lines starting then, and those
+    started earlier and still in maintenance; a line already out or beyond the horizon is not in any."""
+    from types import SimpleNamespace
+
+    from submission.rules import due_lines
+
+    obs = SimpleNamespace(
+        time_next_maintenance=np.array([3, 3, 5, 9, -1, 2, 40]),
+        duration_next_maintenance=np.array([4, 12, 1, 2, 0, 12, 3]),
+        line_status=np.array([True, True, True, True, True, False, True]),
+    )
+    # line 0 runs 3-6, line 1 3-14, line 2 at 5, line 3 9-10; line 5 is out already, line 6 beyond the horizon
+    assert due_lines(obs, 12) == [(0, 1), (0, 1, 2), (1, 3)]
+    assert due_lines(obs, 4) == [(0, 1)]
+    assert due_lines(obs, 0) == []
