@@ -33,6 +33,10 @@ models=submission/models
 # still to come in the opponent's window while losing a likely attack line would put max rho above 1.4
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set guard_limit=1.4 \
   --why "guard (preventive dispatch before the window's attack): 100 fresh validation episodes (evaluate.py --seeds s-(s+3), s = 50100..50196) 56.10 -> 64.34, +8.24 +- 2.82 paired; +10.05 +- 3.46 on the 76 not used to pick the limit (1.0/1.2/1.4/1.6/1.8 on 24: -7.31/-4.11/+2.51/-1.90/-0.04); none shorter than do-nothing"
+# measured on 100 fresh validation seeds (docs/lookahead.md, "The guard's remedy limit"): each attack line's limit from
+# how far the top-K topologies absorb its loss, each shift weighed by the attack odds of its own flows
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set guard_remedy=1.05 \
+  --why "guard_remedy 1.05: 100 fresh validation episodes (evaluate.py --seeds s-(s+3), s = 50500..50596, side by side with the agent at d78a2db) 58.65 -> 63.99, +5.34 +- 1.95 paired, 72 to the end against 63, 1 shorter than do-nothing against 2; seeds 0-9 66.23 (63.84), none shorter than do-nothing"
 # the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \

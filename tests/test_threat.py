@@ -108,9 +108,10 @@ def test_watch_finds_the_attacks_of_a_track1_episode():
 
 
 def guarded_agent(**config):
+    """The track-1 agent with the plain guard (no per-line remedy limit unless asked), on february's first step."""
     e = env(TRACK1)
     agent = load_agent(
-        e.action_space, MODELS / TRACK1, {"guard_limit": 1.0, **config},
+        e.action_space, MODELS / TRACK1, {"guard_limit": 1.0, "guard_remedy": None, **config},
         parameters=e.parameters, opponent=Opponent.from_env(e),
     )  # fmt: skip
     obs = e.reset(seed=0, options={"time serie id": 1})  # february: losing the corridor puts max rho near 2
