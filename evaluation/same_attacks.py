@@ -103,20 +103,28 @@ def play(env: Any, scenario: str, seed: int, make_player: Any, max_step: int | N
         env.close()
 
 
+def submission_maker(module: Any, folder: Path, logged_env: Any) -> Any:
+    """A player maker that builds the submission on ``logged_env``, the env the logs were played on, whatever env it
+    then plays in: the agent models the opponent it was logged against (the guard reads its settings from the env at
+    load, and stays off in front of a :class:`ScheduledOpponent`), so that its replay under its own attacks is
+    exact."""
+    return lambda env: build_agent(module, logged_env, folder)
+
+
 def compare(env_source: str, logs: Path, seed: int, submission: Path, max_step: int | None = None) -> dict:
     """Steps of each player under its own logged attacks and under the other's."""
     with ExitStack() as stack:
         folder = submission_dir(submission, stack)
         module = import_submission(folder)
-        probe = scenarios.make_env(env_source)
-        kwargs = probe.get_kwargs()
-        probe.close()
+        logged_env = scenarios.make_env(env_source)
+        stack.callback(logged_env.close)
+        kwargs = logged_env.get_kwargs()
         max_duration = int(kwargs.get("opponent_attack_duration") or 0)
         scenario = only_episode(logs / PLAYERS[0])
         timelines = {who: read_timeline(logs / who) for who in PLAYERS}
         attacks = {who: schedule(timelines[who], max_duration) for who in PLAYERS}
         makers = {
-            "submission": lambda env: build_agent(module, env, folder),
+            "submission": submission_maker(module, folder, logged_env),
             "do-nothing": lambda env: DoNothingAgent(env.action_space),
         }
         logged = {who: timelines[who].steps for who in PLAYERS}

@@ -12,6 +12,7 @@ from grid2op.Agent import DoNothingAgent
 
 import evaluate
 from evaluation import same_attacks
+from evaluation.loading import import_submission
 from training import scenarios
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -44,6 +45,19 @@ def test_the_scheduled_attack_and_no_other_is_made() -> None:
     assert status[:3, line].all() and not status[3:, line].any()  # cut on the observation of step 2, kept out
     assert attacked == [[], [], [line], [line], [line], [], [], []]  # for exactly its duration
     assert status[:, np.arange(status.shape[1]) != line].all()  # nothing else went out
+
+
+def test_the_replayed_submission_models_the_opponent_it_was_logged_against() -> None:
+    folder = Path(__file__).resolve().parents[1] / "submission"
+    logged, replay = scenarios.make_env(TRACK1), scheduled_env([(2, "48_50_136", 3)])
+    try:
+        built_in_replay = same_attacks.build_agent(import_submission(folder), replay, folder)
+        agent = same_attacks.submission_maker(import_submission(folder), folder, logged)(replay)
+        assert built_in_replay.watch is None  # the guard does not model a ScheduledOpponent
+        assert agent.watch is not None and agent.watch.opponent.period == 288  # the logged env's opponent
+    finally:
+        logged.close()
+        replay.close()
 
 
 def test_an_unknown_line_is_named() -> None:
