@@ -36,7 +36,7 @@ models=submission/models
 # measured on 100 fresh validation seeds (docs/lookahead.md, "The guard's remedy limit"): each attack line's limit from
 # how far the top-K topologies absorb its loss, each shift weighed by the attack odds of its own flows
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set guard_remedy=1.05 \
-  --why "guard_remedy 1.05: 100 fresh validation episodes (evaluate.py --seeds s-(s+3), s = 50500..50596, side by side with the agent at d78a2db) 58.65 -> 63.99, +5.34 +- 1.95 paired, 72 to the end against 63, 1 shorter than do-nothing against 2; seeds 0-9 66.23 (63.84), none shorter than do-nothing"
+  --why "guard_remedy 1.05: 100 fresh validation episodes (evaluate.py --seeds s-(s+3), s = 50500..50596, side by side with the agent at d78a2db) 58.65 -> 63.99, +5.34 +- 1.95 paired, 72 to the end against 63, 1 shorter than do-nothing against 2; next 100 (50600-50699) +2.00 +- 1.41, over the 200 +3.67 +- 1.21; seeds 0-9 66.23 (63.84), none shorter than do-nothing"
 # the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
