@@ -51,8 +51,9 @@ def test_the_replayed_submission_models_the_opponent_it_was_logged_against() -> 
     folder = Path(__file__).resolve().parents[1] / "submission"
     logged, replay = scenarios.make_env(TRACK1), scheduled_env([(2, "48_50_136", 3)])
     try:
-        built_in_replay = same_attacks.build_agent(import_submission(folder), replay, folder)
-        agent = same_attacks.submission_maker(import_submission(folder), folder, logged)(replay)
+        module = import_submission(folder)
+        built_in_replay = same_attacks.build_agent(module, replay, folder)
+        agent = same_attacks.submission_maker(module, folder, logged)(replay)
         assert built_in_replay.watch is None  # the guard does not model a ScheduledOpponent
         assert agent.watch is not None and agent.watch.opponent.period == 288  # the logged env's opponent
     finally:
