@@ -4,8 +4,8 @@
 - when it is safe: reconnect a line whose cooldown is over, or bring a substation back to the reference
   topology (every connected element on bus 1) when loadings are low — each only if simulation says it helps;
 - respect cooldowns and maintenance: no candidate touches a substation in cooldown, no line under (or about to
-  go into) maintenance is reconnected, and lines due for maintenance soon are anticipated (see
-  :func:`maintenance_stress`).
+  go into) maintenance is reconnected or given a bus (see :func:`leaving_ends`), and lines due for maintenance
+  soon are anticipated (see :func:`maintenance_stress`).
 """
 
 from __future__ import annotations
@@ -78,30 +78,51 @@ def reconnections(obs: Any, action_space: Any, maintenance_horizon: int) -> list
     ]
 
 
+def leaving_ends(obs: Any) -> np.ndarray:
+    """Mask of the topo_vect positions of connected lines' ends that maintenance takes out at the next step.
+
+    grid2op takes such a line out whatever the action sets, but ``obs.simulate`` of an action that gives one of its
+    ends a bus keeps the line in service (the bus reconnects it in the forecast): a topology that only holds through
+    that line is simulated safe and splits the grid when played (track-1 validation seed 50692, step 683). Bus
+    assignments on these ends are stripped, as those of disconnected elements are: what is simulated is what the
+    environment plays."""
+    cls = type(obs)
+    going = (np.asarray(obs.time_next_maintenance) == 1) & np.asarray(obs.line_status, dtype=bool)
+    mask = np.zeros(int(cls.dim_topo), dtype=bool)
+    mask[np.asarray(cls.line_or_pos_topo_vect)[going]] = mask[np.asarray(cls.line_ex_pos_topo_vect)[going]] = True
+    return mask
+
+
 def reverts(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
-    """Per substation out of reference topology and out of cooldown: the action putting it back on bus 1."""
-    topo = np.asarray(obs.topo_vect)
+    """Per substation out of reference topology and out of cooldown: the action putting it back on bus 1 (its
+    disconnected elements and the ends of lines maintenance takes out next step left alone)."""
+    live = (np.asarray(obs.topo_vect) > 0) & ~leaving_ends(obs)
+    topo = np.where(live, np.asarray(obs.topo_vect), 0)
     cooldown = np.asarray(obs.time_before_cooldown_sub)
     result = []
     for sub, where in enumerate(sub_slices(np.asarray(action_space.sub_info))):
         local = topo[where]
         if cooldown[sub] > 0 or not np.any(local > 1):
             continue
-        target = np.where(local > 0, 1, 0).astype(int)  # 0 leaves disconnected elements alone
+        target = np.where(local > 0, 1, 0).astype(int)  # 0 leaves the elements above alone
         result.append(
             (f"revert:{action_space.name_sub[sub]}", action_space({"set_bus": {"substations_id": [(sub, target)]}}))
         )
     return result
 
 
-def prefilter(obs: Any, sub: int, target: np.ndarray, where: slice) -> np.ndarray | None:
+def prefilter(
+    obs: Any, sub: int, target: np.ndarray, where: slice, leaving: np.ndarray | None = None
+) -> np.ndarray | None:
     """What a bus assignment ``target`` on substation ``sub`` becomes before any simulation: None when the
     substation is in cooldown or nothing would change; else ``target`` with the bus assignments of disconnected
-    elements stripped (a bus assignment would reconnect them as a side effect)."""
+    elements stripped (a bus assignment would reconnect them as a side effect), and those of the ends of lines
+    maintenance takes out next step (``leaving``: :func:`leaving_ends`, computed when not given)."""
     if np.asarray(obs.time_before_cooldown_sub)[sub] > 0:
         return None
+    leaving = leaving_ends(obs) if leaving is None else leaving
     local = np.asarray(obs.topo_vect)[where]
-    connected, set_here = local > 0, target > 0
+    connected, set_here = (local > 0) & ~leaving[where], target > 0
     if np.array_equal(np.where(set_here & connected, target, local), local):
         return None
     return np.where(connected, target, 0) if np.any(set_here & ~connected) else target
@@ -110,11 +131,12 @@ def prefilter(obs: Any, sub: int, target: np.ndarray, where: slice) -> np.ndarra
 def table_rows(obs: Any, table: Any, indices: np.ndarray, action_space: Any) -> Iterator[tuple[int, Any]]:
     """``(row, action)`` of the table rows in ``indices`` order, pre-filtered before any simulation (see
     :func:`prefilter`); a row whose set_bus is stripped gets a new action, the others the table's own."""
+    leaving = leaving_ends(obs)
     for index in indices:
         index = int(index)
         sub = int(table.sub_ids[index])
         target = table.targets[index]
-        kept = prefilter(obs, sub, target, table.sub_slices[sub])
+        kept = prefilter(obs, sub, target, table.sub_slices[sub], leaving)
         if kept is None:
             continue
         action = table[index] if kept is target else action_space({"set_bus": {"substations_id": [(sub, kept)]}})

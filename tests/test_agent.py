@@ -10,7 +10,8 @@ from submission import make_agent
 from submission.loader import load_agent
 from submission.redispatch import shifts as redispatch_shifts
 from submission.redispatch import unwind as redispatch_unwind
-from submission.rules import reverts, table_candidates
+from submission.rules import prefilter, reverts, table_candidates
+from submission.screen import Screen
 
 CASE14 = "l2rpn_case14_sandbox"
 
@@ -262,3 +263,35 @@ def test_a_policy_set_on_the_agent_is_the_one_that_ranks():
     obs = e.reset(seed=0, options={"time serie id": 0})
     agent.act(obs, 0.0)
     assert ranked[0] == len(agent.table) - 1  # the risk step ranked the table with the policy set on the agent
+
+
+def test_a_bus_on_a_line_maintenance_takes_out_next_step_is_stripped():
+    """obs.simulate of a topology that gives a bus to a line whose maintenance begins next step keeps the line in,
+    and the environment takes it out (track-1 validation seed 50692 split its grid so): the candidate is played
+    without that bus, which simulate then judges as the environment plays it."""
+    e = env("l2rpn_neurips_2020_track1").copy()
+    e.set_id(0)
+    e.seed(0)
+    ahead = np.asarray(e.reset().time_next_maintenance)
+    line = int(np.argmin(np.where(ahead > 1, ahead, 10**6)))  # the first planned maintenance
+    e.fast_forward_chronics(int(ahead[line]) - 1)
+    obs, cls = e.get_obs(), type(e.action_space)
+    assert obs.time_next_maintenance[line] == 1 and obs.line_status[line]
+    sub, end = int(cls.line_or_to_subid[line]), int(cls.line_or_pos_topo_vect[line])
+    where = slice(int(cls.sub_info[:sub].sum()), int(cls.sub_info[: sub + 1].sum()))
+    load = int(np.flatnonzero(cls.load_to_subid == sub)[0])
+    target = np.ones(where.stop - where.start, dtype=int)
+    target[[end - where.start, int(cls.load_pos_topo_vect[load]) - where.start]] = 2  # the load alone on that line
+    whole = e.action_space({"set_bus": {"substations_id": [(sub, target)]}})
+    assert not obs.simulate(whole)[2]  # simulate keeps the line in ...
+    assert e.copy().step(whole)[2]  # ... the environment takes it out: the load is stranded
+    kept = prefilter(obs, sub, target, where)
+    assert kept[end - where.start] == 0 and np.array_equal(
+        np.delete(kept, end - where.start), np.delete(target, end - where.start)
+    )
+    stripped = e.action_space({"set_bus": {"substations_id": [(sub, kept)]}})
+    assert obs.simulate(stripped)[2]  # judged as played: game over, dropped
+    screen = Screen.build(e.action_space, [], e.parameters)
+    assert screen.score(obs, [stripped]).risk[0] == np.inf
+    obs.topo_vect[end] = 2  # only the leaving line's end off bus 1: nothing to revert there
+    assert not any(label == f"revert:{cls.name_sub[sub]}" for label, _ in reverts(obs, e.action_space))
