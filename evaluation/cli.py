@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 import warnings
-from contextlib import ExitStack
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 from training.scenarios import RESERVED, TRAIN_SEED_START
@@ -74,7 +76,29 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="override the model config's K (policy top-K actions simulated when the grid is at risk).",
     )
+    add(
+        "--slow-clock",
+        type=float,
+        default=None,
+        metavar="F",
+        help="play as a machine F times slower would (F >= 1): the clock the agent's time budget reads\n"
+        "runs F times fast (act() times are reported on it). A submission whose work budget binds\n"
+        "before its time limit scores the same; one whose time limit binds may not.",
+    )
     return parser
+
+
+@contextmanager
+def slowed_clock(factor: float) -> Iterator[None]:
+    """``time.perf_counter`` running ``factor`` times fast while inside: every time budget (the agent's
+    ``max_ms_per_step``) sees a machine ``factor`` times slower doing the same work."""
+    real = time.perf_counter
+    start = real()
+    time.perf_counter = lambda: start + factor * (real() - start)
+    try:
+        yield
+    finally:
+        time.perf_counter = real
 
 
 def validate(args: argparse.Namespace) -> list[int]:
@@ -82,6 +106,8 @@ def validate(args: argparse.Namespace) -> list[int]:
         raise UserError(f"--max-step must be > 0, got {args.max_step}")
     if args.k is not None and args.k < 0:
         raise UserError(f"--k must be >= 0, got {args.k}")
+    if args.slow_clock is not None and not args.slow_clock >= 1.0:
+        raise UserError(f"--slow-clock must be >= 1 (how many times slower the machine is), got {args.slow_clock}")
     if args.logs is not None and Path(args.logs).exists() and not Path(args.logs).is_dir():
         raise UserError(f"--logs {args.logs} exists and is not a folder")
     if args.seeds is None:
@@ -96,7 +122,10 @@ def run(args: argparse.Namespace, stack: ExitStack) -> dict:
 
     seeds = validate(args)
     logs = None if args.logs is None else Path(args.logs)
+    if args.slow_clock is not None:
+        stack.enter_context(slowed_clock(args.slow_clock))
     report = score_and_report(args.submission, args.env, seeds, stack, args.mix, args.max_step, args.k, logs)
+    report["slow_clock"] = args.slow_clock
     if logs is not None:
         draw_timelines(report)
     return report

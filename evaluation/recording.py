@@ -71,11 +71,19 @@ def jsonable(value: Any) -> Any:
     return str(value)
 
 
+def most(rows: list[dict], key: str) -> int | None:
+    """The largest ``key`` over the step records that hold it (None: none does)."""
+    values = [int(row[key]) for row in rows if row.get(key) is not None]
+    return max(values) if values else None
+
+
 def episode_stats(episode: dict, highres_calls: int) -> dict:
     """Per-episode figures: simulate calls (the agent's own count, else grid2op's), screen rows, fallbacks,
     exceptions, steps whose budget ran out (simulate calls or act() milliseconds: the search stopped early there,
     and with the time limit a slower machine may score differently), steps the guard shifted generation ahead of
-    an attack (these two None when the agent does not say) and act() wall-time percentiles."""
+    an attack (these two None when the agent does not say), the most simulate calls and screened rows one step
+    spent (None when the agent does not say: what a work budget must allow for the agent to play as here) and act()
+    wall-time percentiles."""
     ms = np.asarray(episode["act_seconds"]) * 1000.0
     steps, counters = max(len(ms), 1), episode["counters"]
     spent = [row["budget_spent"] for row in episode["steps"] if "budget_spent" in row]
@@ -89,6 +97,8 @@ def episode_stats(episode: dict, highres_calls: int) -> dict:
         "n_exceptions": counters["n_exceptions"],
         "budget_spent_steps": sum(bool(s) for s in spent) if spent else None,
         "guard_steps": sum(row.get("kind") == "guard" for row in episode["steps"]) if episode["steps"] else None,
+        "max_simulate_step": most(episode["steps"], "n_simulate"),
+        "max_screened_step": most(episode["steps"], "n_screened"),
         "first_traceback": episode["first_traceback"],
         "act_p50_ms": float(np.percentile(ms, 50)) if len(ms) else 0.0,
         "act_p99_ms": float(np.percentile(ms, 99)) if len(ms) else 0.0,

@@ -70,6 +70,7 @@ def test_json_has_every_promised_field(shipped_run: dict) -> None:
         assert isinstance(e["n_fallbacks"], int) and isinstance(e["n_exceptions"], int)
         assert isinstance(e["budget_spent_steps"], int) and 0 <= e["budget_spent_steps"] <= e["steps"]
         assert e["screened_per_step"] >= 0.0 and e["logs"] is None and "game_over" not in e
+        assert 1 <= e["max_simulate_step"] <= e["n_simulate"] and 0 <= e["max_screened_step"]
     summary = report["summary"]
     assert summary["mean_steps"] == pytest.approx(sum(e["steps"] for e in report["episodes"]) / 2)
     assert summary["do_nothing"]["simulate_per_step"] == 0.0
@@ -132,6 +133,7 @@ def test_training_seeds_warn(capsys: pytest.CaptureFixture) -> None:
         (["--env", ENV, "--submission", "/nonexistent/submission"], "no submission package"),
         (["--env", ENV, "--mix", "x1"], "not a multi-mix"),
         (["--env", ENV, "--max-step", "0"], "--max-step"),
+        (["--env", ENV, "--slow-clock", "0.5"], "--slow-clock"),
     ],
 )
 def test_user_errors_are_one_line(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
@@ -144,7 +146,18 @@ def test_help_explains_every_flag(capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(SystemExit):
         evaluate.main(["--help"])
     out = capsys.readouterr().out
-    for flag in ("--submission", "--env", "--mix", "--seeds", "--max-step", "--json", "--plot", "--logs", "--k"):
+    for flag in (
+        "--submission",
+        "--env",
+        "--mix",
+        "--seeds",
+        "--max-step",
+        "--json",
+        "--plot",
+        "--logs",
+        "--k",
+        "--slow-clock",
+    ):
         assert flag in out
 
 
@@ -156,3 +169,17 @@ def test_baselines_style_evaluate(fake_zip: Path, tmp_path: Path) -> None:
         env.close()
     assert len(results) == 1 and results[0][3] == 5
     assert any(p.is_dir() for p in tmp_path.iterdir())
+
+
+def test_a_slowed_clock_runs_fast_inside_and_is_put_back() -> None:
+    """--slow-clock F: the agent's time budget reads a clock F times fast, restored afterwards."""
+    import time
+
+    from evaluation.cli import slowed_clock
+
+    real = time.perf_counter
+    with slowed_clock(10.0):
+        a, b = time.perf_counter(), real()
+        time.sleep(0.02)
+        slowed, elapsed = time.perf_counter() - a, real() - b
+    assert time.perf_counter is real and slowed == pytest.approx(10.0 * elapsed, rel=0.05)

@@ -163,3 +163,18 @@ def test_step_file_is_strict_json(tmp_path: Path) -> None:
 def test_recorded_values_become_plain_json() -> None:
     assert jsonable(math.inf) is None and jsonable(np.float64("nan")) is None
     assert jsonable(np.float32(0.5)) == 0.5 and type(jsonable(np.int64(3))) is int and jsonable("x") == "x"
+
+
+def test_the_most_work_one_step_spent_is_reported():
+    """The largest simulate calls and screened rows of one step (what a work budget must allow); None for an agent
+    that does not say."""
+    episode = {"act_seconds": [0.001, 0.2, 0.002], "counters": dict.fromkeys(COUNTERS, 0), "first_traceback": None}
+    episode["steps"] = [
+        {"step": 0, "n_simulate": 1, "n_screened": 10},
+        {"step": 1, "n_simulate": 30, "n_screened": 450},
+        {"step": 2, "n_simulate": 2, "n_screened": 600},
+    ]
+    stats = episode_stats(episode, 0)
+    assert (stats["max_simulate_step"], stats["max_screened_step"]) == (30, 600)
+    episode["steps"] = [{"step": t, "wall_ms": 1.0} for t in range(3)]
+    assert episode_stats(episode, 0)["max_simulate_step"] is None
