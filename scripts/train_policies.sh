@@ -37,6 +37,11 @@ models=submission/models
 # how far the top-K topologies absorb its loss, each shift weighed by the attack odds of its own flows
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set guard_remedy=1.05 \
   --why "guard_remedy 1.05: 100 fresh validation episodes (evaluate.py --seeds s-(s+3), s = 50500..50596, side by side with the agent at d78a2db) 58.65 -> 63.99, +5.34 +- 1.95 paired, 72 to the end against 63, 1 shorter than do-nothing against 2; next 100 (50600-50699) +2.00 +- 1.41, over the 200 +3.67 +- 1.21; seeds 0-9 66.23 (63.84), none shorter than do-nothing"
+# measured on seeds 0-9 on two clocks (docs/lookahead.md, "A budget in work"): a step bounded in work, not in time, so
+# that a slower machine plays the same episodes; the limits sit above the most work one step took
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track1" --set max_rows_per_step=2500 \
+  --set max_simulate_per_step=150 --set max_ms_per_step=20000.0 \
+  --why "work budget: max_rows_per_step 2500, max_simulate_per_step 150, the time limit as the outer net (20 s): evaluate.py --seeds 0-9 on the real clock and with --slow-clock 10 give the same 10 episodes, step for step, and the scores of the 1000 ms budget (66.23; no step spent its budget); the most work of one step: 62 simulate calls, 1202 screened rows here, 86 and 1362 over 72 validation episodes (50600-50699)"
 # the warm start, as it ships
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
@@ -70,6 +75,10 @@ models=submission/models
 # measured on validation seeds (docs/experiments.md, "Track 2"): on quiet steps, the top-K topology that lowers the losses
 "$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set loss_topology_gain=0.1 \
   --why "evaluate.py --env l2rpn_neurips_2020_track2 --seeds 50000-50001 (validation; no opponent, so the same episodes as seeds 0-9): without 77.72; loss_topology_gain 0.05 80.03, 0.1 80.07 (0.13 simulate/step, act p99 91.8 ms); the whole table instead of the top-K: 0.1 80.21, 0.3 80.16 (573-626 screened rows/step, act p99 ~300 ms); every episode to 575. Track 1 (validation 50000-50009, whole table, with revert_loss_margin -0.1): 63.92 against 73.67: not set there"
+# measured on both mixes on two clocks (docs/lookahead.md, "A budget in work"): a step bounded in work, not in time
+"$py" -m training.configure --model-dir "$models/l2rpn_neurips_2020_track2" --set max_rows_per_step=3000 \
+  --set max_simulate_per_step=150 --set max_ms_per_step=20000.0 \
+  --why "work budget: max_rows_per_step 3000, max_simulate_per_step 150, the time limit as the outer net (20 s): evaluate.py --env l2rpn_neurips_2020_track2 --seeds 0-1 (both mixes, both scenarios) on the real clock and with --slow-clock 10 give the same 4 episodes, 80.08 (x1 80.11/80.05, x2.5 80.11/80.05; no step spent its budget); the most work of one step: 4 simulate calls, 2621 screened rows"
 # ES, the shipped agent in the loop, 96-step episodes from random starts: the best validated θ (iteration 15) ships.
 # Validation seeds 50000-50001 (whole episodes; no opponent, so the same episodes as seeds 0-9, which training also
 # plays): warm start 80.04, this run 80.07, the same command with --seed 20000 80.07 (docs/training.md, "Training the policy").

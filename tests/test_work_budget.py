@@ -3,9 +3,11 @@ net, a step's decisions are a function of the observation alone, whatever the ma
 
 import time
 
+import pytest
 from helpers import MODELS, env
 
-from submission.loader import load_agent
+from submission.config import validate_config
+from submission.loader import load_agent, read_config
 from submission.search import Budget
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -42,3 +44,13 @@ def test_a_work_budget_makes_decisions_independent_of_the_clock(monkeypatch):
     assert fast == slow
     assert any(spent for *_, spent in fast)  # the work budget bound
     assert isinstance(agent.evaluate.budget, Budget) and agent.evaluate.budget.max_rows == 400
+
+
+@pytest.mark.parametrize("model", [TRACK1, "l2rpn_neurips_2020_track2"])
+def test_the_shipped_competition_configs_are_bounded_in_work(model):
+    """The competition models bound a step in work, with the time limit far above what that work costs here (the
+    most of one step: ~1 s on this project's machine), so a ten times slower machine plays the same episodes
+    (docs/lookahead.md, "A budget in work")."""
+    config = validate_config(read_config(MODELS / model), model)
+    assert config["max_rows_per_step"] is not None and config["max_simulate_per_step"] is not None
+    assert config["max_ms_per_step"] >= 10_000.0
