@@ -4,7 +4,7 @@ This project's addition to SAS (not in the paper). For every ordered pair of red
 largest shift both ramps and limits allow this step is a candidate on top of the best topology found; the best
 disjoint shifts are then combined (one grid2op action may redispatch any number of generators);
 ``submission/pipeline.py`` scores and confirms them. Target dispatch persists in grid2op, so shifts repeated over
-a few steps accumulate; :func:`unwind` walks them back when the grid is safe again.
+a few steps accumulate; :func:`unwind` walks them back, balanced, when the grid is safe again.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from .search import SearchResult
 MIN_SHIFT_MW = 0.5
 #: at most this many disjoint shifts are combined into one action
 MAX_COMBINED = 3
+#: a target dispatch beyond this (MW) is walked back by :func:`unwind`
+MOVING_MW = 0.1
 
 
 def room(obs: Any, action_space: Any, reserve: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -74,11 +76,26 @@ def combinations(shifts: list, ranks: np.ndarray) -> list[tuple[str, Any]]:
 
 
 def unwind(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
-    """Move every generator's target dispatch back towards zero, as far as its ramp allows this step."""
+    """Move the target dispatch back towards zero, as far as the ramps allow this step, the raised and the lowered
+    generators by the same total.
+
+    A balanced change is one grid2op realises within the step, after which its dispatch is settled and its
+    optimiser idle. Each generator moved by its own ramp leaves the targets unbalanced: the optimiser then runs
+    every step until they are all back, and a schedule step the fleet cannot follow ends the game ("infeasible
+    redispatching"; generated track-1 week 2012-09-13, docs/scenarios.md). Targets held on one side only (none of
+    this agent's shifts leaves them so) are walked back generator by generator."""
     target = np.asarray(obs.target_dispatch, dtype=np.float64)
-    moving = np.flatnonzero(np.abs(target) > 0.1)
+    ramp_up, ramp_down = np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_max_ramp_down)
+    lower = np.where(target > MOVING_MW, np.minimum(target, ramp_down), 0.0)  # held up: lowered back
+    raise_ = np.where(target < -MOVING_MW, np.minimum(-target, ramp_up), 0.0)  # held down: raised back
+    total = min(float(lower.sum()), float(raise_.sum()))
+    if total > MOVING_MW:
+        change = raise_ * (total / raise_.sum()) - lower * (total / lower.sum())
+    elif np.all(target > -1e-6) or np.all(target < 1e-6):  # one side only
+        change = raise_ - lower
+    else:  # both sides, one of them within MOVING_MW of zero: nothing left worth a step
+        return []
+    moving = np.flatnonzero(np.abs(change) > 1e-6)
     if moving.size == 0:
         return []
-    ramp = np.where(target > 0, np.asarray(action_space.gen_max_ramp_down), np.asarray(action_space.gen_max_ramp_up))
-    change = -np.sign(target) * np.minimum(np.abs(target), ramp)
     return [("unwind-redispatch", action_space({"redispatch": [(int(g), float(change[g])) for g in moving]}))]

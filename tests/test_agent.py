@@ -196,6 +196,28 @@ def test_redispatch_unwind_goes_back_towards_zero():
     assert np.asarray(action.redispatch)[gen] == pytest.approx(-e.gen_max_ramp_down[gen])
 
 
+def test_redispatch_unwind_is_balanced_so_grid2op_settles_it_in_the_step():
+    """Targets held both ways come back by the same total on each side, within every ramp: grid2op realises
+    the change in the step (actual dispatch = target after it), so its optimiser does not keep running. Each
+    generator by its own ramp (the unwind before) left target [10, 0, ...] and actual [10, -9.5, ..., -0.5]."""
+    e = env(CASE14)
+    space = e.action_space
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    slow, fast = 0, 5  # ramps 5 and 15 MW a step
+    for _ in range(3):  # 15 MW held: the slow generator up, the fast one down
+        obs, _, done, info = e.step(space({"redispatch": [(slow, 5.0), (fast, -5.0)]}))
+        assert not (done or info["is_illegal"] or info["is_ambiguous"])
+    obs, *_ = e.step(space({}))
+    assert np.allclose(obs.actual_dispatch, obs.target_dispatch, atol=1e-3)
+    ((_, action),) = redispatch_unwind(obs, space)
+    change = np.asarray(action.redispatch)
+    assert change.sum() == pytest.approx(0.0, abs=1e-6)
+    assert change[slow] == pytest.approx(-space.gen_max_ramp_down[slow]) and change[fast] == pytest.approx(5.0)
+    obs, _, done, info = e.step(action)
+    assert not done and np.allclose(obs.actual_dispatch, obs.target_dispatch, atol=1e-3)
+    assert obs.target_dispatch[slow] == pytest.approx(10.0) and obs.target_dispatch[fast] == pytest.approx(-10.0)
+
+
 def test_redispatch_plays_legal_shifts():
     e = env(CASE14)
     agent = eager_agent(e, redispatch=True)
