@@ -1,11 +1,12 @@
 """The step's budget in work (simulate calls, screened rows): with it binding and the time limit only the safety
 net, a step's decisions are a function of the observation alone, whatever the machine's speed."""
 
-import time
+from contextlib import nullcontext
 
 import pytest
 from helpers import MODELS, env
 
+from evaluation.cli import slowed_clock
 from submission.config import validate_config
 from submission.loader import load_agent, read_config
 from submission.search import Budget
@@ -13,7 +14,7 @@ from submission.search import Budget
 TRACK1 = "l2rpn_neurips_2020_track1"
 
 
-def test_a_work_budget_makes_decisions_independent_of_the_clock(monkeypatch):
+def test_a_work_budget_makes_decisions_independent_of_the_clock():
     """The same states give the same decisions on a clock ten times slower (a machine ten times slower)."""
     e = env(TRACK1)  # the time limit only as the safety net, far above what the work limits let a step cost
     work = {"max_simulate_per_step": 4, "max_rows_per_step": 400, "max_ms_per_step": 30000.0}
@@ -25,18 +26,15 @@ def test_a_work_budget_makes_decisions_independent_of_the_clock(monkeypatch):
         agent.reset(obs)
         for _ in range(190):  # do-nothing up to the critical moment of this episode (max rho 0.95 at step 195)
             obs, *_ = e.step(e.action_space({}))
-        if slow:
-            real, start = time.perf_counter, time.perf_counter()
-            monkeypatch.setattr(time, "perf_counter", lambda: start + 10.0 * (real() - start))
         chosen = []
-        for _ in range(12):
-            action = agent.act(obs, 0.0, False)
-            record = agent.step_records[-1]
-            chosen.append((agent.last_label, record["n_simulate"], record["n_screened"], record["budget_spent"]))
-            obs, _, done, _ = e.step(action)
-            if done:
-                break
-        monkeypatch.undo()
+        with slowed_clock(10.0) if slow else nullcontext():  # evaluate.py --slow-clock 10's clock
+            for _ in range(12):
+                action = agent.act(obs, 0.0, False)
+                record = agent.step_records[-1]
+                chosen.append((agent.last_label, record["n_simulate"], record["n_screened"], record["budget_spent"]))
+                obs, _, done, _ = e.step(action)
+                if done:
+                    break
         return chosen, agent
 
     fast, agent = labels(False)
