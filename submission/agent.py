@@ -102,7 +102,8 @@ class SASAgent(BaseAgent):
     # -- BaseAgent contract -------------------------------------------------------------------------------------
     def reset(self, obs: Any) -> None:
         """Start of an episode: clear the per-episode counters and records, and the screen's memory."""
-        self.n_steps = self.n_searches = self.n_fallbacks = self.pipeline.n_screened = 0
+        self.n_steps = self.n_searches = self.n_fallbacks = 0
+        self.pipeline.reset()
         if self.watch is not None:
             self.watch.reset()
         self.n_act_exceptions = 0

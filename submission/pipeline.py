@@ -62,7 +62,8 @@ class Settings:
 class Step:
     """One observation as the stages see it: the outages maintenance brings soon, the next step's dispatch (while one
     runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
-    screened losses, and whether the step is quiet (no line at or above the threshold, now or after do-nothing)."""
+    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), and how
+    far each generator's schedule moved since the last step (None on an episode's first))."""
 
     obs: Any
     due: list[tuple[int, ...]]
@@ -70,6 +71,7 @@ class Step:
     do_nothing: float | None
     losses: float
     quiet: bool
+    schedule_move: np.ndarray | None = None
 
 
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
@@ -104,6 +106,11 @@ class Pipeline:
         self.scorer, self.evaluate, self.watch = scorer, evaluate, watch
         self.do_nothing = action_space({})
         self.n_screened = self.step_screened = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Start of an episode: forget the last step's generator schedule."""
+        self.n_screened, self.schedule = 0, None
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
@@ -129,21 +136,28 @@ class Pipeline:
             simulated = self.evaluate(obs, self.do_nothing, maintenance=maint)
         if simulated is not None or not quiet:
             quiet = not rules.needs_action(obs, simulated, s.rho_threshold)
-        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet)
+        schedule = np.asarray(obs.gen_p, dtype=np.float64) - np.asarray(obs.actual_dispatch, dtype=np.float64)
+        last, self.schedule = self.schedule, schedule
+        move = None if last is None or last.shape != schedule.shape else schedule - last
+        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move)
 
     # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
     def quiet_step(self, step: Step) -> SearchResult | None:
-        """Reconnect the best line, else (loadings low) the best revert, else unwind redispatch, else (with
-        ``loss_topology_gain``) a topology that lowers the losses: each played only below the threshold (the revert
-        threshold for the last three)."""
+        """Reconnect the best line, else unwind a dispatch the schedule is taking to a generator's limit
+        (:func:`~submission.redispatch.endangered`; the guard shifts nothing meanwhile), else the guard, else
+        (loadings low) the best revert, else unwind redispatch, else (with ``loss_topology_gain``) a topology that
+        lowers the losses: each played only below the threshold (the revert threshold for the last three)."""
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
-        if found is None and s.guard_limit is not None:
+        unwind = [Candidate(*u) for u in redispatch.unwind(obs, self.space)] if s.redispatch else []
+        endangered = bool(unwind) and redispatch.endangered(obs, self.space, step.schedule_move)
+        if found is None and endangered:
+            found = self._confirm_all(step, unwind, s.rho_threshold)
+        if found is None and s.guard_limit is not None and not endangered:
             found = self._guard(step)
         if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
             found = self._revert(step)
             if found is None and s.redispatch:
-                unwind = [Candidate(label, action) for label, action in redispatch.unwind(obs, self.space)]
                 found = self._confirm_all(step, unwind, s.revert_rho)
             if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
                 found = self._lower_losses(step)
@@ -158,13 +172,13 @@ class Pipeline:
         counts :data:`~submission.risk.GAME_OVER_CONTINGENCY`). With ``guard_remedy`` the odds are each row's own
         (the opponent's draw on the row's screened flows: a shift that unloads one line is charged for the draw it
         moves onto the others) and the shifts keep both generators a ramp from their limits
-        (:func:`~submission.redispatch.shifts` with ``reserve``). When do-nothing's is above 0, every pair shift is
-        screened under the
-        losses of the lines within :data:`GUARD_BAND` of their limit or above; one qualifies when it lowers the
-        excess by ``guard_gain`` or more, keeps the grid's own screened max rho below ``guard_rho`` and makes no
-        line's loss worse above its limit (the guard never trades one likely attack for another). The best, and
-        it combined with the next best disjoint ones, are screened again; the lowest excess that still qualifies
-        is confirmed by simulate below ``guard_rho``."""
+        (:func:`~submission.redispatch.shifts` with ``reserve``). A shift that leaves a dispatch the schedule takes
+        to a generator's limit (:func:`~submission.redispatch.endangered`) is no candidate. When do-nothing's excess
+        is above 0, every pair shift is screened under the losses of the lines within :data:`GUARD_BAND` of their
+        limit or above; one qualifies when it lowers the excess by ``guard_gain`` or more, keeps the grid's own
+        screened max rho below ``guard_rho`` and makes no line's loss worse above its limit (the guard never trades
+        one likely attack for another). The best, and it combined with the next best disjoint ones, are screened
+        again; the lowest excess that still qualifies is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
         if self.watch is None or screen is None or not self.watch.pending or self.evaluate.exhausted:
             return None
@@ -191,7 +205,12 @@ class Pipeline:
             return np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
-        shifts = list(redispatch.shifts(obs, self.space, dn, reserve=s.guard_remedy is not None))
+        held = np.asarray(obs.target_dispatch, dtype=np.float64)
+        shifts = [  # none that leaves a dispatch the schedule takes to a limit
+            shift
+            for shift in redispatch.shifts(obs, self.space, dn, reserve=s.guard_remedy is not None)
+            if not redispatch.endangered(obs, self.space, step.schedule_move, held + shift[1].redispatch)
+        ]
         single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds, limits, odds_of)
         if single is None:
             return None

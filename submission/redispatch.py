@@ -77,25 +77,66 @@ def combinations(shifts: list, ranks: np.ndarray) -> list[tuple[str, Any]]:
 
 def unwind(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
     """Move the target dispatch back towards zero, as far as the ramps allow this step, the raised and the lowered
-    generators by the same total.
+    generators by the same total (:func:`unwind_change`)."""
+    change = unwind_change(np.asarray(obs.target_dispatch, dtype=np.float64), action_space)
+    moving = np.flatnonzero(np.abs(change) > 1e-6)
+    if moving.size == 0:
+        return []
+    return [("unwind-redispatch", action_space({"redispatch": [(int(g), float(change[g])) for g in moving]}))]
+
+
+def unwind_change(target: np.ndarray, action_space: Any) -> np.ndarray:
+    """Per generator, the change of the target dispatch ``target`` that walks it back towards zero in a step (all
+    zeros: nothing worth a step).
 
     A balanced change is one grid2op realises within the step, after which its dispatch is settled and its
     optimiser idle. Each generator moved by its own ramp leaves the targets unbalanced: the optimiser then runs
     every step until they are all back, and a schedule step the fleet cannot follow ends the game ("infeasible
     redispatching"; generated track-1 week 2012-09-13, docs/scenarios.md). Targets held on one side only (none of
     this agent's shifts leaves them so) are walked back generator by generator."""
-    target = np.asarray(obs.target_dispatch, dtype=np.float64)
     ramp_up, ramp_down = np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_max_ramp_down)
     lower = np.where(target > MOVING_MW, np.minimum(target, ramp_down), 0.0)  # held up: lowered back
     raise_ = np.where(target < -MOVING_MW, np.minimum(-target, ramp_up), 0.0)  # held down: raised back
     total = min(float(lower.sum()), float(raise_.sum()))
     if total > MOVING_MW:
-        change = raise_ * (total / raise_.sum()) - lower * (total / lower.sum())
-    elif np.all(target > -1e-6) or np.all(target < 1e-6):  # one side only
-        change = raise_ - lower
-    else:  # both sides, one of them within MOVING_MW of zero: nothing left worth a step
-        return []
-    moving = np.flatnonzero(np.abs(change) > 1e-6)
-    if moving.size == 0:
-        return []
-    return [("unwind-redispatch", action_space({"redispatch": [(int(g), float(change[g])) for g in moving]}))]
+        return raise_ * (total / raise_.sum()) - lower * (total / lower.sum())
+    if np.all(target > -1e-6) or np.all(target < 1e-6):  # one side only
+        return raise_ - lower
+    return np.zeros_like(target)  # both sides, one of them within MOVING_MW of zero: nothing left worth a step
+
+
+def endangered(
+    obs: Any, action_space: Any, last_move: np.ndarray | None = None, target: np.ndarray | None = None
+) -> bool:
+    """Some generator's held dispatch is about to take it to a limit: its schedule, moving on as fast as the next
+    step's forecast or its last step's move (``last_move``, MW) says, brings it within reach of the limit (a ramp,
+    or the schedule's move over the steps :func:`unwind` needs to bring the dispatch back) in the direction the
+    dispatch pushes it. (The generated weeks' forecasts lag the schedule by about a step: the last move counts.)
+    ``target``: the target dispatch to judge (default: the observation's).
+
+    grid2op does not re-check a settled dispatch against the schedule: a unit held down while its schedule winds to
+    zero goes below Pmin, after which every change of the target dispatch is infeasible in simulate and the first
+    schedule step the rest of the fleet cannot follow ends the game (generated track-1 week 2012-08-26,
+    docs/scenarios.md). Such a dispatch is unwound while it still can be."""
+    target = np.asarray(obs.target_dispatch if target is None else target, dtype=np.float64)
+    held = np.abs(target) > MOVING_MW
+    if not held.any():
+        return False
+    scheduled = np.asarray(obs.gen_p, dtype=np.float64) - np.asarray(obs.actual_dispatch, dtype=np.float64)
+    try:
+        forecast = np.asarray(obs.get_forecasted_inj()[0], dtype=np.float64)
+    except Exception:  # noqa: BLE001 -- no forecast (the episode's last step): the schedule stands still
+        forecast = scheduled
+    ramp_up, ramp_down = np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_max_ramp_down)
+    pmin, pmax = np.asarray(action_space.gen_pmin), np.asarray(action_space.gen_pmax)
+    down = target < 0  # held down, towards Pmin; held up, towards Pmax
+    rate = np.abs(unwind_change(target, action_space))  # how fast the balanced unwind brings each one back
+    back = np.where(rate > 1e-6, np.ceil(np.abs(target) / np.maximum(rate, 1e-6)), 1e3) + 1.0  # steps
+    step = forecast - scheduled
+    if last_move is not None and np.shape(last_move) == step.shape:
+        step = np.where(down, np.minimum(step, last_move), np.maximum(step, last_move))
+    move = np.where(down, np.maximum(-step, 0.0), np.maximum(step, 0.0))
+    nxt = scheduled + step  # the schedule next step
+    margin = np.where(down, nxt + target - pmin, pmax - nxt - target)
+    reach = np.maximum(np.where(down, ramp_down, ramp_up), move * back)
+    return bool(np.any(held & (margin < reach)))

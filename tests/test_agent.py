@@ -8,6 +8,7 @@ from helpers import MODELS, SUBMISSION, env
 
 from submission import make_agent
 from submission.loader import load_agent
+from submission.redispatch import endangered as redispatch_endangered
 from submission.redispatch import shifts as redispatch_shifts
 from submission.redispatch import unwind as redispatch_unwind
 from submission.rules import prefilter, reverts, table_candidates
@@ -216,6 +217,38 @@ def test_redispatch_unwind_is_balanced_so_grid2op_settles_it_in_the_step():
     obs, _, done, info = e.step(action)
     assert not done and np.allclose(obs.actual_dispatch, obs.target_dispatch, atol=1e-3)
     assert obs.target_dispatch[slow] == pytest.approx(10.0) and obs.target_dispatch[fast] == pytest.approx(-10.0)
+
+
+def test_a_dispatch_the_schedule_takes_to_a_limit_before_it_can_be_unwound_is_endangered():
+    """Generated track-1 week 2012-08-26: a unit held 19.6 MW down while its schedule wound to zero went below Pmin
+    (grid2op does not re-check a settled dispatch) and the episode ended in infeasible redispatching. Endangered:
+    the schedule, moving on as fast as it last moved, brings the held unit within reach of its limit before the
+    balanced unwind can bring the dispatch back; only the direction the dispatch pushes counts."""
+    e = env(CASE14)
+    space = e.action_space
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    assert not redispatch_endangered(obs, space)  # nothing held
+    forecast = np.asarray(obs.get_forecasted_inj()[0], dtype=np.float64)
+    obs.actual_dispatch[:] = obs.gen_p - forecast  # the schedule is the forecast: no move from it
+    up, down = 0, 1  # ramps 5 and 10 MW; Pmin 0, Pmax 140
+    target = np.zeros(len(forecast))
+    target[up], target[down] = 20.0, -20.0  # the unwind brings them back 5 MW a step: 4 steps, and one more
+    moving = np.zeros(len(forecast))
+
+    def judged(unit: int, move: float) -> bool:
+        moving[:] = 0.0
+        moving[unit] = move
+        return redispatch_endangered(obs, space, moving, target)
+
+    assert forecast[down] - 20.0 > 5 * 5.0 + 10.0  # far from Pmin while the schedule stands still
+    assert not judged(down, 0.0) and not judged(down, -5.0)  # 25 MW more in 5 steps: still above Pmin
+    assert judged(down, -10.0)  # 50 MW in 5 steps: below Pmin before it is back
+    assert not judged(down, +10.0)  # the schedule rises away from Pmin
+    assert judged(up, +10.0) and not judged(up, -10.0)  # the raised unit, towards Pmax
+    obs.target_dispatch[:] = target  # the observation's own target by default
+    moving[:] = 0.0
+    moving[down] = -10.0
+    assert not redispatch_endangered(obs, space) and redispatch_endangered(obs, space, moving)
 
 
 def test_redispatch_plays_legal_shifts():
