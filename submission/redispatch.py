@@ -111,7 +111,8 @@ def endangered(
     """Some generator's held dispatch is about to take it to a limit: its schedule, moving on as fast as the next
     step's forecast or its last step's move (``last_move``, MW) says, brings it within reach of the limit (a ramp,
     or the schedule's move over the steps :func:`unwind` needs to bring the dispatch back) in the direction the
-    dispatch pushes it. (The generated weeks' forecasts lag the schedule by about a step: the last move counts.)
+    dispatch pushes it. (Forecasts of the dispatchable units lag their schedule by about a step, in the bundled and
+    the generated weeks alike: the last move counts.)
     ``target``: the target dispatch to judge (default: the observation's).
 
     grid2op does not re-check a settled dispatch against the schedule: a unit held down while its schedule winds to
