@@ -71,7 +71,7 @@ class Step:
     do_nothing: float | None
     losses: float
     quiet: bool
-    schedule_move: np.ndarray | None = None
+    schedule_move: np.ndarray | None
 
 
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
