@@ -206,11 +206,11 @@ class Pipeline:
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
         held = np.asarray(obs.target_dispatch, dtype=np.float64)
-        shifts = [  # none that leaves a dispatch the schedule takes to a limit
-            shift
-            for shift in redispatch.shifts(obs, self.space, dn, reserve=s.guard_remedy is not None)
-            if not redispatch.endangered(obs, self.space, step.schedule_move, held + shift[1].redispatch)
-        ]
+        shifts = list(redispatch.shifts(obs, self.space, dn, reserve=s.guard_remedy is not None))
+        if shifts:  # none that leaves a dispatch the schedule takes to a limit
+            targets = held + np.stack([np.asarray(a.redispatch, dtype=np.float64) for _, a, _ in shifts])
+            bad = redispatch.endangered(obs, self.space, step.schedule_move, targets)
+            shifts = [shift for shift, out in zip(shifts, bad, strict=True) if not out]
         single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds, limits, odds_of)
         if single is None:
             return None

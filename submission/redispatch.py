@@ -87,33 +87,37 @@ def unwind(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
 
 def unwind_change(target: np.ndarray, action_space: Any) -> np.ndarray:
     """Per generator, the change of the target dispatch ``target`` that walks it back towards zero in a step (all
-    zeros: nothing worth a step).
+    zeros: nothing worth a step); ``target`` may be a stack of targets (one row each).
 
     A balanced change is one grid2op realises within the step, after which its dispatch is settled and its
     optimiser idle. Each generator moved by its own ramp leaves the targets unbalanced: the optimiser then runs
     every step until they are all back, and a schedule step the fleet cannot follow ends the game ("infeasible
     redispatching"; generated track-1 week 2012-09-13, docs/scenarios.md). Targets held on one side only (none of
     this agent's shifts leaves them so) are walked back generator by generator."""
+    target = np.asarray(target, dtype=np.float64)
     ramp_up, ramp_down = np.asarray(action_space.gen_max_ramp_up), np.asarray(action_space.gen_max_ramp_down)
     lower = np.where(target > MOVING_MW, np.minimum(target, ramp_down), 0.0)  # held up: lowered back
     raise_ = np.where(target < -MOVING_MW, np.minimum(-target, ramp_up), 0.0)  # held down: raised back
-    total = min(float(lower.sum()), float(raise_.sum()))
-    if total > MOVING_MW:
-        return raise_ * (total / raise_.sum()) - lower * (total / lower.sum())
-    if np.all(target > -1e-6) or np.all(target < 1e-6):  # one side only
-        return raise_ - lower
-    return np.zeros_like(target)  # both sides, one of them within MOVING_MW of zero: nothing left worth a step
+    lowered, raised = lower.sum(axis=-1, keepdims=True), raise_.sum(axis=-1, keepdims=True)
+    total = np.minimum(lowered, raised)
+    balanced = total > MOVING_MW
+    with np.errstate(divide="ignore", invalid="ignore"):
+        change = np.where(balanced, raise_ * (total / raised) - lower * (total / lowered), 0.0)
+    one_side = np.all(target > -1e-6, axis=-1, keepdims=True) | np.all(target < 1e-6, axis=-1, keepdims=True)
+    # both sides, one of them within MOVING_MW of zero: nothing left worth a step
+    return np.where(~balanced & one_side, raise_ - lower, change)
 
 
 def endangered(
     obs: Any, action_space: Any, last_move: np.ndarray | None = None, target: np.ndarray | None = None
-) -> bool:
+) -> bool | np.ndarray:
     """Some generator's held dispatch is about to take it to a limit: its schedule, moving on as fast as the next
     step's forecast or its last step's move (``last_move``, MW) says, brings it within reach of the limit (a ramp,
     or the schedule's move over the steps :func:`unwind` needs to bring the dispatch back) in the direction the
     dispatch pushes it. (Forecasts of the dispatchable units lag their schedule by about a step, in the bundled and
     the generated weeks alike: the last move counts.)
-    ``target``: the target dispatch to judge (default: the observation's).
+    ``target``: the target dispatch to judge (default: the observation's), or a stack of them (one row each, one
+    verdict each: the step's schedule and forecast are read once).
 
     grid2op does not re-check a settled dispatch against the schedule: a unit held down while its schedule winds to
     zero goes below Pmin, after which every change of the target dispatch is infeasible in simulate and the first
@@ -122,7 +126,7 @@ def endangered(
     target = np.asarray(obs.target_dispatch if target is None else target, dtype=np.float64)
     held = np.abs(target) > MOVING_MW
     if not held.any():
-        return False
+        return False if target.ndim == 1 else np.zeros(target.shape[0], dtype=bool)
     scheduled = np.asarray(obs.gen_p, dtype=np.float64) - np.asarray(obs.actual_dispatch, dtype=np.float64)
     try:
         forecast = np.asarray(obs.get_forecasted_inj()[0], dtype=np.float64)
@@ -140,4 +144,5 @@ def endangered(
     nxt = scheduled + step  # the schedule next step
     margin = np.where(down, nxt + target - pmin, pmax - nxt - target)
     reach = np.maximum(np.where(down, ramp_down, ramp_up), move * back)
-    return bool(np.any(held & (margin < reach)))
+    verdict = np.any(held & (margin < reach), axis=-1)
+    return bool(verdict) if target.ndim == 1 else verdict

@@ -11,6 +11,7 @@ from submission.loader import load_agent
 from submission.redispatch import endangered as redispatch_endangered
 from submission.redispatch import shifts as redispatch_shifts
 from submission.redispatch import unwind as redispatch_unwind
+from submission.redispatch import unwind_change
 from submission.rules import prefilter, reverts, table_candidates
 from submission.screen import Screen
 
@@ -249,6 +250,25 @@ def test_a_dispatch_the_schedule_takes_to_a_limit_before_it_can_be_unwound_is_en
     moving[:] = 0.0
     moving[down] = -10.0
     assert not redispatch_endangered(obs, space) and redispatch_endangered(obs, space, moving)
+
+
+def test_a_stack_of_targets_is_judged_as_each_alone():
+    """The guard judges all its candidate shifts in one call: a stack of targets gives each row the verdict (and
+    the unwind the change) it gets alone."""
+    e = env(CASE14)
+    space = e.action_space
+    obs = e.reset(seed=0, options={"time serie id": 0})
+    rng = np.random.default_rng(10000)
+    targets = rng.choice([0.0, 0.05, 3.0, -3.0, 20.0, -20.0, 60.0, -60.0], size=(64, obs.n_gen))
+    targets[:, ~np.asarray(space.gen_redispatchable)] = 0.0
+    targets[0] = 0.0  # nothing held
+    targets[1] = np.where(targets[1] > 0, targets[1], 0.0)  # one side only
+    moving = rng.normal(0.0, 8.0, size=obs.n_gen)
+    verdicts = redispatch_endangered(obs, space, moving, targets)
+    alone = [redispatch_endangered(obs, space, moving, t) for t in targets]
+    assert verdicts.shape == (64,) and verdicts.tolist() == alone and 0 < sum(alone) < 64
+    assert np.array_equal(unwind_change(targets, space), np.stack([unwind_change(t, space) for t in targets]))
+    assert redispatch_endangered(obs, space, moving, np.zeros((3, obs.n_gen))).tolist() == [False] * 3
 
 
 def test_redispatch_plays_legal_shifts():
