@@ -63,7 +63,7 @@ class Step:
     """One observation as the stages see it: the outages maintenance brings soon, the next step's dispatch (while one
     runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
     screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), and how
-    far each generator's schedule moved since the last step (None on an episode's first))."""
+    far each generator's schedule moved since the last step (None on an episode's first)."""
 
     obs: Any
     due: list[tuple[int, ...]]
