@@ -11,7 +11,9 @@ reads the attacks of both logged episodes (``Timeline.attacks``), plays each pla
 seed with a :class:`ScheduledOpponent` that makes exactly the other's attacks (the env's own opponent settings,
 budget and cooldown kept), and prints the steps each one lasts under its own and under the other's attacks (played
 no further than the other's episode, or the attack running when it ended, lasted: its attacks are not known
-beyond). The first column replays the logged episodes (a check that the replay is exact).
+beyond). The first column replays the logged episodes (a check that the replay is exact). It also prints, for each
+attack, the odds the opponent gave its line on each player's logged flows at that step: where they differ, the
+draw that fell on one player's line could have fallen elsewhere on the other's.
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from grid2op.Agent import DoNothingAgent
+from grid2op.Episode import EpisodeData
 from grid2op.Opponent import BaseOpponent
 
 from training import scenarios
@@ -103,6 +107,35 @@ def play(env: Any, scenario: str, seed: int, make_player: Any, max_step: int | N
         env.close()
 
 
+def draw_odds(logs: Path, settings: dict, attacks: dict) -> list[dict]:
+    """Per attack of either player (``attacks``: :func:`schedule`'s, by player), the odds the opponent gave the
+    attacked line on each player's logged observation of the attack's step, as grid2op's ``WeightedRandomOpponent``
+    draws (rho / ``rho_normalization`` among the connected ``lines_attacked``; ``settings``: the env's opponent
+    kwargs); None where that player's episode had ended or the line was out. Empty for another opponent."""
+    names = list(settings.get("lines_attacked") or [])
+    if not names:
+        return []
+    norm = settings.get("rho_normalization")
+    norm = np.ones(len(names)) if norm is None else np.asarray(norm, dtype=np.float64)
+    observations = {who: EpisodeData.from_disk(str(logs / who), only_episode(logs / who)) for who in PLAYERS}
+    index = [list(observations[PLAYERS[0]].observations.helper.name_line).index(name) for name in names]
+    result = []
+    for step, line in sorted({(step, line) for who in PLAYERS for step, line, _ in attacks[who]}):
+        odds = {}
+        for who, episode in observations.items():
+            if step >= min(len(episode.observations), int(episode.meta["nb_timestep_played"])):
+                odds[who] = None
+                continue
+            obs = episode.observations[step]
+            status = np.asarray(obs.line_status, dtype=bool)[index]
+            weight = np.where(status, np.asarray(obs.rho, dtype=np.float64)[index] / norm, 0.0)
+            total = float(weight.sum())
+            share = weight[names.index(line)] / total if total > 0 and status[names.index(line)] else None
+            odds[who] = None if share is None else round(float(share), 4)
+        result.append({"step": step, "line": line, "odds": odds})
+    return result
+
+
 def submission_maker(module: Any, folder: Path, logged_env: Any) -> Any:
     """A player maker that builds the submission on ``logged_env``, the env the logs were played on, whatever env it
     then plays in: the agent models the opponent it was logged against (the guard reads its settings from the env at
@@ -133,6 +166,7 @@ def compare(env_source: str, logs: Path, seed: int, submission: Path, max_step: 
         if max_step:
             known = {who: min(steps, max_step) for who, steps in known.items()}
         result = {"scenario": scenario, "seed": seed, "attacks": attacks, "players": {}}
+        result["odds"] = draw_odds(logs, dict(kwargs.get("kwargs_opponent") or {}), attacks)
 
         def under(player: str, attacker: str, limit: int | None) -> int:
             """Steps ``player`` lasts under ``attacker``'s attacks."""
@@ -176,6 +210,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{who:<12}{steps['logged']:>8}{steps['own_attacks']:>14}{steps['other_attacks']:>15}")
     for who in PLAYERS:
         print(f"{who}'s attacks: {result['attacks'][who]}")
+    for drawn in result["odds"]:
+        odds = ", ".join(f"{who} {'-' if p is None else f'{p:.3f}'}" for who, p in drawn["odds"].items())
+        print(f"step {drawn['step']}, {drawn['line']}: its odds on each player's flows: {odds}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -83,6 +83,10 @@ def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) 
     assert result["attacks"]["submission"] == result["attacks"]["do-nothing"] == [[17, "62_63_160", 48]]
     for steps in result["players"].values():
         assert steps == {"logged": 27, "own_attacks": 27, "other_attacks": 27}
+    # both players are do-nothing here: the same flows, the same odds for the attacked line
+    [drawn] = result["odds"]
+    assert (drawn["step"], drawn["line"]) == (17, "62_63_160")
+    assert drawn["odds"]["submission"] == drawn["odds"]["do-nothing"] and 0 < drawn["odds"]["do-nothing"] < 1
 
 
 def test_a_folder_without_both_players_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
