@@ -42,7 +42,6 @@ class Settings:
     guard_rho: float
     guard_gain: float
     guard_remedy: float | None
-    guard_fatal: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -55,7 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("guard_fatal", float),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -178,11 +177,8 @@ class Pipeline:
         is above 0, every pair shift is screened under the losses of the lines within :data:`GUARD_BAND` of their
         limit or above; one qualifies when it lowers the excess by ``guard_gain`` or more, keeps the grid's own
         screened max rho below ``guard_rho`` and makes no line's loss worse above its limit (the guard never trades
-        one likely attack for another). With ``guard_fatal`` a loss above its limit counts that much excess more
-        (:meth:`_excess`), and a loss already above its limit may get worse: it is lost either way, and what the
-        guard can still change is the odds that the opponent draws it. The best, and it combined with the next best
-        disjoint ones, are screened again; the lowest excess that still qualifies is confirmed by simulate below
-        ``guard_rho``."""
+        one likely attack for another). The best, and it combined with the next best disjoint ones, are screened
+        again; the lowest excess that still qualifies is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
         if self.watch is None or screen is None or not self.watch.pending or self.evaluate.exhausted:
             return None
@@ -203,8 +199,6 @@ class Pipeline:
         lines, odds, before, limits = lines[watched], odds[watched], base[0][:, watched], limits[watched]
         target = self._excess(before, base[3][:, watched], limits)[0] - s.guard_gain
         ceiling = np.maximum(before[0], limits) + GUARD_TOLERANCE
-        if s.guard_fatal is not None:  # a loss already above its limit counts as lost: its odds weigh, not its rho
-            ceiling = np.where(before[0] > limits, np.inf, ceiling)
 
         def qualifies(scored: tuple[np.ndarray, ...]) -> np.ndarray:
             cont, _, own, _ = scored
@@ -308,12 +302,8 @@ class Pipeline:
 
     def _excess(self, cont: np.ndarray, odds: np.ndarray, limits: np.ndarray) -> np.ndarray:
         """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over each line's limit
-        (``odds``: one vector for every row, or one row each); with ``guard_fatal``, a loss above its limit counts
-        that much more (a loss the agent cannot bring back is lost however far above: moving the draw off it
-        counts, not only lowering it)."""
+        (``odds``: one vector for every row, or one row each)."""
         over = np.clip(np.nan_to_num(cont, nan=risk.GAME_OVER_CONTINGENCY) - limits[None, :], 0.0, None)
-        if self.settings.guard_fatal is not None:
-            over = over + self.settings.guard_fatal * (over > 0)
         return (over * odds).sum(axis=1)
 
     def _revert(self, step: Step) -> SearchResult | None:

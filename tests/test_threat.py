@@ -227,33 +227,3 @@ def test_guard_remedy_weighs_each_shift_by_the_odds_of_its_own_flows():
     assert np.allclose(excess[modelled], (np.clip(cont - 1.4, 0, None) * weights)[modelled].sum(axis=1))
     fixed = pipeline._contingency_excess(step, shifts, lines, odds)  # without odds_of: today's odds for every row
     assert np.allclose(fixed[3], odds)
-
-
-def test_guard_fatal_counts_every_loss_above_its_limit_besides_how_far():
-    plain, obs = guarded_agent(guard_limit=1.4)
-    fatal, _ = guarded_agent(guard_limit=1.4, guard_fatal=2.0)
-    cont = np.array([[1.0, 1.45, 2.0], [1.3, 1.39, 1.41]])
-    odds, limits = np.array([0.5, 0.3, 0.2]), np.full(3, 1.4)
-    over = np.clip(cont - 1.4, 0.0, None)
-    assert np.allclose(plain.pipeline._excess(cont, odds, limits), (over * odds).sum(axis=1))
-    # the draw's odds of a loss above its limit count 2.0 each: moving the draw off it lowers the excess
-    assert np.allclose(fatal.pipeline._excess(cont, odds, limits), ((over + 2.0 * (over > 0)) * odds).sum(axis=1))
-    step = fatal.pipeline.begin(obs)
-    lines, odds = fatal.watch.opponent.odds(obs)
-    _, excess, own, _ = fatal.pipeline._contingency_excess(step, [fatal.do_nothing], lines, odds)
-    cont = plain.pipeline._contingency_excess(plain.pipeline.begin(obs), [plain.do_nothing], lines, odds)[0][0]
-    above = cont > 1.4  # february's first step: the corridor's loss is above the limit
-    assert above.any() and excess[0] == pytest.approx(((cont - 1.4).clip(0) * odds).sum() + 2.0 * odds[above].sum())
-
-
-def test_guard_fatal_keeps_lines_below_their_limit_and_lowers_the_fatal_excess():
-    agent, obs = guarded_agent(guard_limit=1.4, guard_fatal=2.0, guard_rho=0.95)
-    pipeline, step = agent.pipeline, agent.pipeline.begin(obs)
-    lines, odds = agent.watch.opponent.odds(obs)
-    before = pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)
-    found = pipeline._guard(step)
-    assert found is not None and found.label.startswith("guard+shift:")
-    after = pipeline._contingency_excess(step, [found.action], lines, odds)
-    assert after[1][0] < before[1][0] - 0.001  # the excess, each loss above 1.4 counting 2.0 more, falls
-    below = before[0][0] <= 1.4  # no loss below its limit is pushed above it (those above may get worse)
-    assert np.all(after[0][0][below] <= 1.4 + 1e-3)
