@@ -13,6 +13,7 @@ from grid2op.Agent import DoNothingAgent
 import evaluate
 from evaluation import same_attacks
 from evaluation.loading import import_submission
+from submission.threat import Opponent
 from training import scenarios
 
 TRACK1 = "l2rpn_neurips_2020_track1"
@@ -83,10 +84,19 @@ def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) 
     assert result["attacks"]["submission"] == result["attacks"]["do-nothing"] == [[17, "62_63_160", 48]]
     for steps in result["players"].values():
         assert steps == {"logged": 27, "own_attacks": 27, "other_attacks": 27}
-    # both players are do-nothing here: the same flows, the same odds for the attacked line
+    # both players are do-nothing here: the same flows, the same odds for the attacked line, those the opponent
+    # drew with on the observation of step 17 (the agent's own model of the draw, on a fresh do-nothing replay)
     [drawn] = result["odds"]
     assert (drawn["step"], drawn["line"]) == (17, "62_63_160")
-    assert drawn["odds"]["submission"] == drawn["odds"]["do-nothing"] and 0 < drawn["odds"]["do-nothing"] < 1
+    assert drawn["odds"]["submission"] == drawn["odds"]["do-nothing"]
+    env = scenarios.make_env(TRACK1)
+    obs = env.reset(seed=7, options={"time serie id": result["scenario"]})
+    for _ in range(17):
+        obs, *_ = env.step(env.action_space({}))
+    lines, odds = Opponent.from_env(env).odds(obs)
+    env.close()
+    expected = odds[list(lines).index(list(obs.name_line).index("62_63_160"))]
+    assert drawn["odds"]["do-nothing"] == pytest.approx(expected, abs=1e-4) and 0 < expected < 1
 
 
 def test_a_folder_without_both_players_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
