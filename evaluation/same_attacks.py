@@ -31,6 +31,7 @@ from grid2op.Agent import DoNothingAgent
 from grid2op.Episode import EpisodeData
 from grid2op.Opponent import BaseOpponent
 
+from submission.threat import Opponent
 from training import scenarios
 
 from .episodes import Timeline, only_episode, read_timeline
@@ -107,31 +108,25 @@ def play(env: Any, scenario: str, seed: int, make_player: Any, max_step: int | N
         env.close()
 
 
-def draw_odds(logs: Path, settings: dict, attacks: dict) -> list[dict]:
+def draw_odds(logs: Path, opponent: Opponent | None, attacks: dict) -> list[dict]:
     """Per attack of either player (``attacks``: :func:`schedule`'s, by player), the odds the opponent gave the
     attacked line on each player's logged observation of the attack's step, as grid2op's ``WeightedRandomOpponent``
-    draws (rho / ``rho_normalization`` among the connected ``lines_attacked``; ``settings``: the env's opponent
-    kwargs); None where that player's episode had ended or the line was out. Empty for another opponent."""
-    names = list(settings.get("lines_attacked") or [])
-    if not names:
+    draws (:meth:`~submission.threat.Opponent.odds`: rho / ``rho_normalization`` among the connected attack lines);
+    None where that player's episode had ended or the line was out. Empty for another opponent (None)."""
+    if opponent is None:
         return []
-    norm = settings.get("rho_normalization")
-    norm = np.ones(len(names)) if norm is None else np.asarray(norm, dtype=np.float64)
-    observations = {who: EpisodeData.from_disk(str(logs / who), only_episode(logs / who)) for who in PLAYERS}
-    index = [list(observations[PLAYERS[0]].observations.helper.name_line).index(name) for name in names]
+    episodes = {who: EpisodeData.from_disk(str(logs / who), only_episode(logs / who)) for who in PLAYERS}
+    names = list(episodes[PLAYERS[0]].observations.helper.name_line)
     result = []
     for step, line in sorted({(step, line) for who in PLAYERS for step, line, _ in attacks[who]}):
         odds = {}
-        for who, episode in observations.items():
-            if step >= min(len(episode.observations), int(episode.meta["nb_timestep_played"])):
-                odds[who] = None
-                continue
-            obs = episode.observations[step]
-            status = np.asarray(obs.line_status, dtype=bool)[index]
-            weight = np.where(status, np.asarray(obs.rho, dtype=np.float64)[index] / norm, 0.0)
-            total = float(weight.sum())
-            share = weight[names.index(line)] / total if total > 0 and status[names.index(line)] else None
-            odds[who] = None if share is None else round(float(share), 4)
+        for who, episode in episodes.items():
+            odds[who] = None
+            if step < min(len(episode.observations), int(episode.meta["nb_timestep_played"])):
+                lines, shares = opponent.odds(episode.observations[step])
+                drawn = np.flatnonzero(lines == names.index(line))
+                if drawn.size and shares.sum() > 0:
+                    odds[who] = round(float(shares[drawn[0]]), 4)
         result.append({"step": step, "line": line, "odds": odds})
     return result
 
@@ -166,7 +161,7 @@ def compare(env_source: str, logs: Path, seed: int, submission: Path, max_step: 
         if max_step:
             known = {who: min(steps, max_step) for who, steps in known.items()}
         result = {"scenario": scenario, "seed": seed, "attacks": attacks, "players": {}}
-        result["odds"] = draw_odds(logs, dict(kwargs.get("kwargs_opponent") or {}), attacks)
+        result["odds"] = draw_odds(logs, Opponent.from_env(logged_env), attacks)
 
         def under(player: str, attacker: str, limit: int | None) -> int:
             """Steps ``player`` lasts under ``attacker``'s attacks."""
