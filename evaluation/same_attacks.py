@@ -13,7 +13,8 @@ budget and cooldown kept), and prints the steps each one lasts under its own and
 no further than the other's episode, or the attack running when it ended, lasted: its attacks are not known
 beyond). The first column replays the logged episodes (a check that the replay is exact). It also prints, for each
 attack, the odds the opponent gave its line on each player's logged flows at that step: where they differ, the
-draw that fell on one player's line could have fallen elsewhere on the other's.
+draw that fell on one player's line could have fallen elsewhere on the other's; and, per attack step, the range the
+opponent's one uniform number lay in, given the line each player's flows drew with it.
 """
 
 from __future__ import annotations
@@ -108,27 +109,55 @@ def play(env: Any, scenario: str, seed: int, make_player: Any, max_step: int | N
         env.close()
 
 
-def draw_odds(logs: Path, opponent: Opponent | None, attacks: dict) -> list[dict]:
-    """Per attack of either player (``attacks``: :func:`schedule`'s, by player), the odds the opponent gave the
-    attacked line on each player's logged observation of the attack's step, as grid2op's ``WeightedRandomOpponent``
-    draws (:meth:`~submission.threat.Opponent.odds`: rho / ``rho_normalization`` among the connected attack lines);
-    None where that player's episode had ended or the line was out. Empty for another opponent (None)."""
+def draw_interval(lines: np.ndarray, odds: np.ndarray, line: int) -> tuple[float, float] | None:
+    """The uniform numbers u in [0, 1) for which a draw on ``odds`` (over ``lines``, in the opponent's order) takes
+    ``line``: grid2op's ``WeightedRandomOpponent`` draws with numpy's ``RandomState.choice(lines, p=odds)``, which
+    takes the first line whose cumulative odds exceed one uniform number. None when ``line`` is not among ``lines``
+    or every odd is zero."""
+    at = np.flatnonzero(np.asarray(lines) == line)
+    cdf = np.cumsum(np.asarray(odds, dtype=np.float64))
+    if not at.size or not cdf.size or cdf[-1] <= 0:
+        return None
+    cdf /= cdf[-1]
+    k = int(at[0])
+    return (float(cdf[k - 1]) if k else 0.0), float(cdf[k])
+
+
+def draw_odds(logs: Path, opponent: Opponent | None, attacks: dict) -> tuple[list[dict], list[dict]]:
+    """(odds, draws) of the attacks of either player (``attacks``: :func:`schedule`'s, by player). Empty for
+    another opponent (None).
+
+    - odds: per attacked line and step, the odds the opponent gave it on each player's logged observation of the
+      step, as grid2op's ``WeightedRandomOpponent`` draws (:meth:`~submission.threat.Opponent.odds`: rho /
+      ``rho_normalization`` among the connected attack lines), and the uniform numbers that take it there
+      (:func:`draw_interval`); None where that player's episode had ended or the line was out.
+    - draws: per attack step, the line each player's draw took and the uniform numbers that take all of them. The
+      opponent's random numbers do not depend on the flows (its attack steps are the same for both players), so
+      one number drew every line of the step and lies in that range (None: it would be empty, and the players were
+      not drawn alike)."""
     if opponent is None:
-        return []
+        return [], []
     episodes = {who: EpisodeData.from_disk(str(logs / who), only_episode(logs / who)) for who in PLAYERS}
     names = list(episodes[PLAYERS[0]].observations.helper.name_line)
-    result = []
+    odds_of, draws = [], []
     for step, line in sorted({(step, line) for who in PLAYERS for step, line, _ in attacks[who]}):
-        odds = {}
+        odds, where = {}, {}
         for who, episode in episodes.items():
-            odds[who] = None
+            odds[who] = where[who] = None
             if step < min(len(episode.observations), int(episode.meta["nb_timestep_played"])):
                 lines, shares = opponent.odds(episode.observations[step])
                 drawn = np.flatnonzero(lines == names.index(line))
                 if drawn.size and shares.sum() > 0:
                     odds[who] = round(float(shares[drawn[0]]), 4)
-        result.append({"step": step, "line": line, "odds": odds})
-    return result
+                    where[who] = draw_interval(lines, shares, names.index(line))
+        odds_of.append({"step": step, "line": line, "odds": odds, "interval": where})
+    for step in sorted({step for who in PLAYERS for step, _, _ in attacks[who]}):
+        took = {who: line for who in PLAYERS for at, line, _ in attacks[who] if at == step}
+        ranges = [e["interval"][who] for e in odds_of if e["step"] == step for who in took if took[who] == e["line"]]
+        low, high = max((r[0] for r in ranges if r), default=0.0), min((r[1] for r in ranges if r), default=1.0)
+        known = bool(ranges) and all(ranges) and low < high
+        draws.append({"step": step, "lines": took, "u": [round(low, 4), round(high, 4)] if known else None})
+    return odds_of, draws
 
 
 def submission_maker(module: Any, folder: Path, logged_env: Any) -> Any:
@@ -161,7 +190,7 @@ def compare(env_source: str, logs: Path, seed: int, submission: Path, max_step: 
         if max_step:
             known = {who: min(steps, max_step) for who, steps in known.items()}
         result = {"scenario": scenario, "seed": seed, "attacks": attacks, "players": {}}
-        result["odds"] = draw_odds(logs, Opponent.from_env(logged_env), attacks)
+        result["odds"], result["draws"] = draw_odds(logs, Opponent.from_env(logged_env), attacks)
 
         def under(player: str, attacker: str, limit: int | None) -> int:
             """Steps ``player`` lasts under ``attacker``'s attacks."""
@@ -208,6 +237,10 @@ def main(argv: list[str] | None = None) -> int:
     for drawn in result["odds"]:
         odds = ", ".join(f"{who} {'-' if p is None else f'{p:.3f}'}" for who, p in drawn["odds"].items())
         print(f"step {drawn['step']}, {drawn['line']}: its odds on each player's flows: {odds}")
+    for draw in result["draws"]:
+        took = ", ".join(f"{who} {line}" for who, line in draw["lines"].items())
+        where = "unknown" if draw["u"] is None else f"in [{draw['u'][0]:.4f}, {draw['u'][1]:.4f})"
+        print(f"step {draw['step']}: the draw's uniform number {where}; it took {took}")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -97,6 +97,29 @@ def test_a_logged_episode_replays_exactly_under_its_own_attacks(tmp_path: Path) 
     env.close()
     expected = odds[list(lines).index(list(obs.name_line).index("62_63_160"))]
     assert drawn["odds"]["do-nothing"] == pytest.approx(expected, abs=1e-4) and 0 < expected < 1
+    # one draw at step 17, the same line on the same flows: the uniform number lies in that line's range
+    interval = same_attacks.draw_interval(lines, odds, list(obs.name_line).index("62_63_160"))
+    [draw] = result["draws"]
+    assert draw["step"] == 17 and draw["lines"] == {"submission": "62_63_160", "do-nothing": "62_63_160"}
+    assert draw["u"] == pytest.approx(list(interval), abs=1e-4) and interval[1] - interval[0] == pytest.approx(expected)
+
+
+def test_the_draw_interval_holds_the_uniform_number_numpys_choice_draws_with() -> None:
+    # grid2op's WeightedRandomOpponent draws with RandomState.choice(lines, p=odds): the same generator state gives
+    # one uniform number, which lies in the interval of the line drawn, and in no other line's
+    rng = np.random.default_rng(0)
+    lines = np.array([3, 8, 1, 12, 5])
+    for seed in range(50):
+        odds = rng.random(lines.size) * (rng.random(lines.size) > 0.2)
+        if odds.sum() == 0:
+            continue
+        odds /= odds.sum()
+        drawn = np.random.RandomState(seed).choice(lines, p=odds)
+        u = np.random.RandomState(seed).random_sample()
+        holding = [line for line in lines if (i := same_attacks.draw_interval(lines, odds, line)) and i[0] <= u < i[1]]
+        assert holding == [drawn]
+    assert same_attacks.draw_interval(lines, np.zeros(lines.size), 3) is None
+    assert same_attacks.draw_interval(lines, np.ones(lines.size) / lines.size, 99) is None
 
 
 def test_a_folder_without_both_players_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
