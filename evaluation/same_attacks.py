@@ -142,21 +142,24 @@ def draw_odds(logs: Path, opponent: Opponent | None, attacks: dict) -> tuple[lis
     odds_of, draws = [], []
     for step, line in sorted({(step, line) for who in PLAYERS for step, line, _ in attacks[who]}):
         odds, where = {}, {}
+        index = names.index(line)
         for who, episode in episodes.items():
             odds[who] = where[who] = None
             if step < min(len(episode.observations), int(episode.meta["nb_timestep_played"])):
                 lines, shares = opponent.odds(episode.observations[step])
-                drawn = np.flatnonzero(lines == names.index(line))
+                drawn = np.flatnonzero(lines == index)
                 if drawn.size and shares.sum() > 0:
                     odds[who] = round(float(shares[drawn[0]]), 4)
-                    where[who] = draw_interval(lines, shares, names.index(line))
+                    where[who] = draw_interval(lines, shares, index)
         odds_of.append({"step": step, "line": line, "odds": odds, "interval": where})
     for step in sorted({step for who in PLAYERS for step, _, _ in attacks[who]}):
         took = {who: line for who in PLAYERS for at, line, _ in attacks[who] if at == step}
         ranges = [e["interval"][who] for e in odds_of if e["step"] == step for who in took if took[who] == e["line"]]
-        low, high = max((r[0] for r in ranges if r), default=0.0), min((r[1] for r in ranges if r), default=1.0)
-        known = bool(ranges) and all(ranges) and low < high
-        draws.append({"step": step, "lines": took, "u": [round(low, 4), round(high, 4)] if known else None})
+        u = None
+        if ranges and all(ranges):
+            low, high = max(r[0] for r in ranges), min(r[1] for r in ranges)
+            u = [round(low, 4), round(high, 4)] if low < high else None
+        draws.append({"step": step, "lines": took, "u": u})
     return odds_of, draws
 
 
