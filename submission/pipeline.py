@@ -42,7 +42,6 @@ class Settings:
     guard_rho: float
     guard_gain: float
     guard_remedy: float | None
-    guard_unabsorbed: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -55,7 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("guard_unabsorbed", float),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -82,9 +81,6 @@ GUARD_TOLERANCE = 1e-3
 #: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
 #: the line status changes
 REMEDY_STEPS = 12
-#: with ``guard_unabsorbed``, each loss the top-K topologies leave above ``guard_remedy`` counts its odds this much
-#: (about :data:`~submission.risk.GAME_OVER_CONTINGENCY` less the remedy limit: such a loss is lost)
-UNABSORBED_WEIGHT = 2.0
 
 
 def dispatching(obs: Any) -> bool:
@@ -182,12 +178,7 @@ class Pipeline:
         limit or above; one qualifies when it lowers the excess by ``guard_gain`` or more, keeps the grid's own
         screened max rho below ``guard_rho`` and makes no line's loss worse above its limit (the guard never trades
         one likely attack for another). The best, and it combined with the next best disjoint ones, are screened
-        again; the lowest excess that still qualifies is confirmed by simulate below ``guard_rho``. With
-        ``guard_unabsorbed`` (a share), each of the two picks is, among the qualifying shifts that keep at least
-        1 - that share of the best one's excess reduction, the one whose excess plus :data:`UNABSORBED_WEIGHT` times
-        its odds on *unabsorbed* losses (those the top-K topologies leave above ``guard_remedy``: the pocket's on a
-        february morning) is lowest: the preparation for the losses a correction clears stays first, and among
-        shifts that keep it the draw moves off the losses none clears."""
+        again; the lowest excess that still qualifies is confirmed by simulate below ``guard_rho``."""
         s, screen = self.settings, getattr(self.scorer, "screen", None)
         if self.watch is None or screen is None or not self.watch.pending or self.evaluate.exhausted:
             return None
@@ -201,16 +192,12 @@ class Pipeline:
         limits = self._limits(step, lines, base[0][0])
         if limits is None:
             return None
-        unabsorbed = s.guard_unabsorbed is not None and s.guard_remedy is not None
-        absorbed = self._absorbed_at(lines, base[0][0]) if unabsorbed else None
         if not self._excess(base[0], base[3], limits)[0] > 0:
             return None
         watched = base[0][0] > limits - GUARD_BAND
         odds_of = None if odds_of is None else (lines, watched)
         lines, odds, before, limits = lines[watched], odds[watched], base[0][:, watched], limits[watched]
-        absorbed = None if absorbed is None else absorbed[watched]
-        start = self._excess(before, base[3][:, watched], limits)[0]
-        target = start - s.guard_gain
+        target = self._excess(before, base[3][:, watched], limits)[0] - s.guard_gain
         ceiling = np.maximum(before[0], limits) + GUARD_TOLERANCE
 
         def qualifies(scored: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -230,43 +217,16 @@ class Pipeline:
         ranks = np.where(qualifies(single) & (single[1] <= target), single[1], np.inf)
         if not np.isfinite(ranks).any():
             return None
-        best = shifts[self._pick(ranks, single, absorbed, start)]
+        best = shifts[int(np.argmin(ranks))]
         options = [(best[0], best[1]), *redispatch.combinations(shifts, ranks)]
         combined = self._contingency_excess(step, [a for _, a in options], lines, odds, limits, odds_of)
         if combined is None:
             return None
         fine = qualifies(combined)
-        pick = self._pick(np.where(fine, combined[1], np.inf), combined, absorbed, start)
+        pick = int(np.argmin(np.where(fine, combined[1], np.inf)))
         if not fine[pick]:
             return None
         return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho)
-
-    def _pick(
-        self, excess: np.ndarray, scored: tuple[np.ndarray, ...], absorbed: np.ndarray | None, start: float
-    ) -> int:
-        """The guard's pick among rows of finite ``excess`` (inf: no candidate): the lowest excess; with
-        ``absorbed`` (per watched line, the max rho after its loss above which no top-K topology brings it under
-        ``guard_remedy``), among the rows within ``guard_unabsorbed`` of the best row's reduction from ``start``
-        (do-nothing's excess), the lowest excess plus :data:`UNABSORBED_WEIGHT` times the row's odds on those
-        losses."""
-        best = int(np.argmin(excess))
-        if absorbed is None or not np.isfinite(excess[best]):
-            return best
-        slack = max(self.settings.guard_unabsorbed * (start - float(excess[best])), 0.0)
-        near = np.isfinite(excess) & (excess <= excess[best] + slack)
-        cont, weights = np.nan_to_num(scored[0], nan=risk.GAME_OVER_CONTINGENCY), scored[3]
-        lost = ((cont > absorbed[None, :]) * weights).sum(axis=1)
-        return int(np.argmin(np.where(near, excess + UNABSORBED_WEIGHT * lost, np.inf)))
-
-    def _absorbed_at(self, lines: np.ndarray, losses: np.ndarray) -> np.ndarray:
-        """Per attack line of ``lines``, ``guard_remedy`` + its remedy gain (the watch's, which :meth:`_limits`
-        has just measured) for each line whose loss (``losses``) is within :data:`GUARD_BAND` of ``guard_remedy``
-        or above; inf for the others (too light to matter)."""
-        s, at = self.settings, np.full(lines.size, np.inf)
-        need = np.flatnonzero(np.isfinite(losses) & (losses > s.guard_remedy - GUARD_BAND))
-        for j in need:
-            at[j] = s.guard_remedy + self.watch.gains[int(lines[j])][0]
-        return at
 
     def _limits(self, step: Step, lines: np.ndarray, losses: np.ndarray) -> np.ndarray | None:
         """Per attack line of ``lines``, the max rho after its loss above which the guard counts an excess:

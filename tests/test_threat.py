@@ -8,7 +8,7 @@ import pytest
 from helpers import MODELS, env
 
 from submission.loader import load_agent
-from submission.pipeline import GUARD_BAND, REMEDY_STEPS, UNABSORBED_WEIGHT
+from submission.pipeline import GUARD_BAND, REMEDY_STEPS
 from submission.policy import top_k
 from submission.redispatch import shifts as redispatch_shifts
 from submission.search import SearchResult
@@ -227,38 +227,3 @@ def test_guard_remedy_weighs_each_shift_by_the_odds_of_its_own_flows():
     assert np.allclose(excess[modelled], (np.clip(cont - 1.4, 0, None) * weights)[modelled].sum(axis=1))
     fixed = pipeline._contingency_excess(step, shifts, lines, odds)  # without odds_of: today's odds for every row
     assert np.allclose(fixed[3], odds)
-
-
-def test_guard_unabsorbed_keeps_the_best_reduction_and_moves_the_draw_off_the_losses_none_absorbs():
-    agent, _ = guarded_agent(guard_limit=1.4, guard_remedy=1.05, guard_unabsorbed=0.1)
-    pipeline = agent.pipeline
-    # three watched losses: the first absorbed above 1.15 (the pocket's kind), the others far above what they reach
-    absorbed = np.array([1.15, np.inf, np.inf])
-    cont = np.array([[1.2, 1.3, 1.0], [1.1, 1.32, 1.0], [1.0, 1.5, 1.0], [1.0, 1.0, 1.0]])
-    weights = np.tile([0.2, 0.3, 0.5], (4, 1))
-    scored = (cont, None, None, weights)
-    # do-nothing's excess 0.5; rows 0 and 1 are within 0.1 of the best reduction (0.02), row 2 is not
-    excess = np.array([0.30, 0.31, 0.40, np.inf])
-    assert pipeline._pick(excess, scored, absorbed, 0.5) == 1  # row 0 leaves the pocket's loss unabsorbed
-    assert pipeline._pick(excess, scored, None, 0.5) == 0  # off: the lowest excess
-    wide = np.array([0.30, 0.33, 0.40, np.inf])  # row 1 gives up 0.03 of the reduction: more than the share
-    assert pipeline._pick(wide, scored, absorbed, 0.5) == 0
-    assert pipeline._pick(np.full(4, np.inf), scored, absorbed, 0.5) == 0  # no candidate: the caller checks
-    lost = (cont > absorbed) @ weights[0]
-    assert lost.tolist() == [0.2, 0.0, 0.0, 0.0] and UNABSORBED_WEIGHT * 0.2 > 0.01  # the weight decides
-
-
-def test_guard_unabsorbed_reads_the_remedy_gains_the_limits_measured():
-    agent, obs = guarded_agent(guard_limit=1.4, guard_remedy=1.05, guard_unabsorbed=0.1, guard_rho=0.95)
-    pipeline, step = agent.pipeline, agent.pipeline.begin(obs)
-    lines, odds = agent.watch.opponent.odds(obs)
-    losses = pipeline._contingency_excess(step, [agent.do_nothing], lines, odds)[0][0]
-    limits = pipeline._limits(step, lines, losses)
-    at = pipeline._absorbed_at(lines, losses)
-    need = losses > 1.05 - GUARD_BAND
-    assert need.any() and not need.all() and np.all(np.isinf(at[~need]))
-    # uncapped: min(guard_limit, at) is the line's limit, and the corridor's (2.13 here) is above the cap
-    assert np.allclose(np.minimum(at[need], 1.4), limits[need]) and at[need].min() >= 1.05
-    # the guard plays a shift with it on (february's first step: the corridor's loss is above its limit)
-    found = pipeline._guard(step)
-    assert found is not None and found.label.startswith("guard+shift:") and found.risk < 0.95
