@@ -20,6 +20,7 @@ correction), one markdown row an episode.
     python benchmarks/attack_pairs.py --seed 5 --scenario 1 --step 756
     python benchmarks/attack_pairs.py --seed 5 --scenario 1 --step 755 --contingency 62_63_160
     python benchmarks/attack_pairs.py --lost runs/val/t1_*.json          # validation episodes (seeds >= 10000)
+    python benchmarks/attack_pairs.py --seed 50753 --scenario 1 --step 99 --space 70000   # the whole topology space
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
 from submission.pipeline import dispatching  # noqa: E402
 from submission.rules import table_label, table_rows  # noqa: E402
+from submission.screen import Screen  # noqa: E402
+from training.remedies import topology_space  # noqa: E402
 from training.scenarios import make_env  # noqa: E402
 
 
@@ -56,6 +59,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--quiet-rho", type=float, default=0.95, help="--contingency: the grid itself stays below this")
     p.add_argument("--firsts", type=int, default=40, help="best singles that open a pair (default: %(default)s)")
     p.add_argument("--show", type=int, default=5, help="best singles and pairs printed (default: %(default)s)")
+    p.add_argument("--space", type=int, metavar="SAMPLE", help="one episode: also every unitary topology of the "
+                   "grid, at most SAMPLE per substation (training.remedies' draw), not only the table's")  # fmt: skip
     args = p.parse_args(argv)
     if args.lost is None and (args.seed is None or args.scenario is None or args.step is None):
         p.error("give --seed, --scenario and --step (one episode), or --lost FILES")
@@ -143,6 +148,22 @@ def screen_step(agent, env, obs, contingency: str | None, quiet_rho: float, firs
     return best, sorted(zip(names, pair.tolist(), strict=True), key=lambda x: x[1])
 
 
+def space_step(env, obs, contingency: str | None, quiet_rho: float, sample: int) -> list[tuple[int, float]]:
+    """(substation, max rho) of the best topology of each substation in the whole unitary space at ``obs`` (at
+    most ``sample`` per substation), judged as :func:`screen_step` judges the table's, best first."""
+    space, subs = topology_space(env.action_space, env.n_sub, sample, 10000)
+    screen = Screen.build(env.action_space, space, env.parameters)
+    lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+    nd = None
+    if dispatching(obs):  # as in screen_step
+        nd = np.asarray(obs.simulate(env.action_space({}))[0].actual_dispatch, dtype=np.float64)
+    result = screen.score(obs, space, list(range(len(space))), contingencies=lines, next_dispatch=nd)
+    value = result.risk if not lines else np.where(result.risk < quiet_rho, result.contingency_risk[:, 0], np.inf)
+    value = np.where(np.isfinite(value), value, np.inf)
+    best = {int(sub): float(value[subs == sub].min()) for sub in np.unique(subs)}
+    return sorted(best.items(), key=lambda x: x[1])
+
+
 def one_episode(args: argparse.Namespace, env, agent) -> None:
     obs = replay(env, agent, args.seed, _scenario(args.scenario), args.step)
     over = np.flatnonzero(obs.rho > 1.0)
@@ -154,6 +175,10 @@ def one_episode(args: argparse.Namespace, env, agent) -> None:
           f"{best.single[0]} {best.single[1]:.3f}")  # fmt: skip
     print(f"{best.n_pairs} pairs, best: " + ", ".join(f"{name} {value:.3f}" for name, value in pairs[: args.show]))
     print(f"pairs below 1.0: {best.pairs_below[0]}, below 1.1: {best.pairs_below[1]}")
+    if args.space:
+        found = space_step(env, obs, args.contingency, args.quiet_rho, args.space)
+        print(f"the whole unitary space (at most {args.space} a substation), best per substation: " + ", ".join(
+            f"sub {sub} {value:.3f}" for sub, value in found[: args.show]))  # fmt: skip
 
 
 def lost_episodes(paths: list[Path]) -> list[dict]:

@@ -1,12 +1,15 @@
-"""benchmarks/attack_pairs.py --lost: the attack that ended each lost episode, screened before and after it."""
+"""benchmarks/attack_pairs.py: --lost, the attack that ended each lost episode, screened before and after it; --space,
+the whole topology space beside the table."""
 
 import json
 import shutil
 
 import pytest
-from helpers import SUBMISSION
+from helpers import SUBMISSION, env
 
-from benchmarks.attack_pairs import lost_episodes, main
+from benchmarks.attack_pairs import lost_episodes, main, space_step
+from submission.loader import make_agent
+from submission.screen import Screen
 from training import configure
 
 
@@ -44,3 +47,18 @@ def test_lost_finds_the_attack_and_screens_both_sides_of_it(tmp_path, capsys):
     prepared, after = ([float(x) for x in c.split(",")] for c in cells[4:6])
     assert prepared[0] > 1.5 and after[0] > 1.5  # do-nothing under the attack
     assert all(x[2] <= x[1] < x[0] for x in (prepared, after))  # here a second substation helps a little
+
+
+def test_the_whole_space_is_no_worse_than_the_table_on_any_substation():
+    # case14: every substation's whole unitary space, against the table's own topologies screened the same way
+    grid = env("l2rpn_case14_sandbox")
+    agent = make_agent(grid, SUBMISSION)
+    obs = grid.reset(seed=0, options={"time serie id": 0})
+    found = space_step(grid, obs, None, 0.95, 10**6)
+    values = [value for _, value in found]
+    assert values == sorted(values) and len({sub for sub, _ in found}) == len(found)
+    best = dict(found)
+    screen = Screen.build(grid.action_space, agent.table.actions, grid.parameters)  # case14 ships the screen off
+    table = screen.score(obs, agent.table.actions, list(range(len(agent.table)))).risk
+    for sub, value in zip(agent.table.sub_ids, table, strict=True):
+        assert value >= best[int(sub)] - 1e-9

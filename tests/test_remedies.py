@@ -79,6 +79,9 @@ def test_install_appends_new_topologies_ranked_after_the_policys_and_records_the
     stage = json.loads((model / "MANIFEST.json").read_text())["remedies"]
     assert stage["rows"] == table["meta"]["remedies"] and stage["command"] == "test"
     assert stage["files"] == {name: sha256(model / name) for name in ("actions.json", "weights.npz")}
+    files = {name: (model / name).read_bytes() for name in ("actions.json", "weights.npz", "MANIFEST.json")}
+    assert remedies.install(model, [(1, 0.3, 2)], space, grid, {"command": "again", "data": {}}) == []
+    assert files == {name: (model / name).read_bytes() for name in files}  # installed already: nothing changes
 
 
 @pytest.mark.parametrize("seed", [0, 99, 100, 9999])

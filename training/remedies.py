@@ -168,7 +168,8 @@ def cover(records: list[dict], keep: int, min_gain: float) -> list[tuple[int, fl
 
 def install(model_dir: Path, picks: list[tuple[int, float, int]], space_actions: list[Any], env: Any,
             entry: dict) -> list[int]:  # fmt: skip
-    """Append the picks that are not already table rows to the model folder's table, one policy column each."""
+    """Append the picks that are not already table rows to the model folder's table, one policy column each; the
+    table rows added (none: the folder is left as it was, so a rerun of an installed build changes nothing)."""
     doc = json.loads((model_dir / "actions.json").read_text())
     known = {topology_key(env.action_space(d)) for d in doc["actions"]}
     added = []
@@ -179,7 +180,9 @@ def install(model_dir: Path, picks: list[tuple[int, float, int]], space_actions:
         doc["actions"].append(action.as_serializable_dict())
         added.append({"row": len(doc["actions"]) - 1, "gain": gain, "hard_losses": n})
         known.add(topology_key(action))
-    meta = {**doc.get("meta", {}), "remedies": added}
+    if not added:
+        return []
+    meta = {**doc.get("meta", {}), "remedies": doc.get("meta", {}).get("remedies", []) + added}
     save_table(model_dir / "actions.json", doc["actions"], env.action_space, meta)
     files = ["actions.json"]
     weights = model_dir / "weights.npz"
