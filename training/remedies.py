@@ -41,7 +41,7 @@ from submission.screen import Screen
 from submission.threat import Opponent
 from training.manifest import command_line, update_manifest
 from training.scenarios import check_training_seed, make_env
-from training.table_folder import finished_episodes, write_atomic
+from training.table_folder import finished_episodes, record_build, write_atomic
 
 #: the bias of an appended column, below any logit the shipped policies give (|logit| < 100 on the labels' states)
 LAST = -1.0e4
@@ -238,14 +238,15 @@ def main(argv: list[str] | None = None) -> None:
                  "lines": {str(names[k]): sum(r["line"] == k for r in records) for k in {r["line"] for r in records}}},
         "picks": [{"sub": int(space_actions[i].get_topological_impact()[1].argmax()), "gain": g, "hard_losses": n,
                    "action": space_actions[i].as_serializable_dict()} for i, g, n in picks],
-        "wall_seconds": round(time.perf_counter() - started, 1),
+        "wall_seconds": record_build(args.out, time.perf_counter() - started, settings)["wall_seconds"],
     }  # fmt: skip
     write_atomic(args.out / "remedies.json", json.dumps(summary, indent=1) + "\n")
     print(f"{len(records)} hard losses; {len(picks)} remedies: " + ", ".join(
         f"sub {p['sub']} (gain {p['gain']}, {p['hard_losses']} losses)" for p in summary["picks"]))  # fmt: skip
     if args.install:
         model_dir = find_model(env.action_space, args.submission)
-        rows = install(model_dir, picks, space_actions, env, {k: summary[k] for k in ("command", "data")})
+        entry = {k: summary[k] for k in ("command", "data", "wall_seconds")}  # wall: every call on --out together
+        rows = install(model_dir, picks, space_actions, env, entry)
         print(f"installed into {model_dir}: table rows {rows}")
 
 
