@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from submission.loader import make_agent
+from submission.policy import top_k
 from tests.helpers import SUBMISSION, env
 from training import remedies
 from training.manifest import sha256
@@ -73,11 +74,12 @@ def test_install_appends_new_topologies_ranked_after_the_policys_and_records_the
     obs = grid.reset(seed=0, options={"time serie id": 0})
     old, new = before.policy.scores(obs), after.policy.scores(obs)
     assert np.array_equal(old, new[:n])  # the policy's ranking of the table is unchanged
-    assert new[n] < old.min()  # the remedy comes after every table row
+    ranking = top_k(new, n + 1)
+    assert np.array_equal(ranking[:n], top_k(old, n)) and ranking[-1] == n  # the remedy comes after every row
     table = json.loads((model / "actions.json").read_text())
-    assert table["meta"]["remedies"] == [{"row": n, "gain": 0.3, "hard_losses": 2}]
+    assert table["meta"]["remedies"][-1] == {"row": n, "gain": 0.3, "hard_losses": 2}  # after the shipped ones
     stage = json.loads((model / "MANIFEST.json").read_text())["remedies"]
-    assert stage["rows"] == table["meta"]["remedies"] and stage["command"] == "test"
+    assert stage["rows"] == [{"row": n, "gain": 0.3, "hard_losses": 2}] and stage["command"] == "test"
     assert stage["files"] == {name: sha256(model / name) for name in ("actions.json", "weights.npz")}
     files = {name: (model / name).read_bytes() for name in ("actions.json", "weights.npz", "MANIFEST.json")}
     assert remedies.install(model, [(1, 0.3, 2)], space, grid, {"command": "again", "data": {}}) == []
