@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Produce the policies of the model folders as they ship (see each model folder's MANIFEST.json: stages
-# "configure" and "training"). Needs the tables of scripts/build_tables.sh in submission/models (committed).
+# "configure", "training" and "remedies"). Needs the tables of scripts/build_tables.sh in submission/models (the
+# committed track-1 table holds the 8 remedies the track-1 block below appends: rebuild the tables first).
 # Track 1 ships the imitation warm start (training.pretrain, bit-identical on rerun), exported through the ES trainer
 # with --iterations 0; its ES runs (the "not shipped" lines) did not beat it on whole validation episodes. Track 2
 # ships ES from its warm start (docs/training.md, "Training the policy"). ES checkpoints every iteration: after an
 # interruption, rerun the failed train command with --resume.
-# Wall times measured here (2 cores): pre-training 2-6 s each, an export seconds, the track-1 ES run ~10 min, the
-# track-2 one ~72 min with 1 worker (on a slow day of this machine).
+# Wall times measured here (2 cores): pre-training 2-6 s each, an export seconds, track 1's remedies ~30 min, the
+# track-1 ES run ~10 min, the track-2 one ~72 min with 1 worker (on a slow day of this machine).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 py=${PYTHON:-.venv/bin/python}
@@ -46,6 +47,11 @@ models=submission/models
 "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir "$models/l2rpn_neurips_2020_track1" \
   --init runs/pretrain_track1_e200/weights.npz --iterations 0 --episode-steps 96 --pairs 16 \
   --validation-episodes 16 --out runs/es_track1_warm
+# remedies for the opponent's attacks that the table lacks (docs/lookahead.md, "Remedies the table lacks"): the shipped
+# agent plays 6 training episodes, the whole topology space is screened after each loss no table topology keeps below
+# 1.0, and the 8 best are appended to the table, ranked after the policy's (~30 min here; resumes per episode).
+# Validation 50700-50799: 57.80 -> 64.49, +6.69 +- 1.95 paired. After the export above, which writes 500 columns.
+"$py" -m training.remedies --submission submission --episodes 6 --seed 10200 --out runs/remedies_track1 --install
 # not shipped: ES on critical-moment episodes (hard validation 86.42 -> 89.18; whole validation episodes 73.61,
 # seeds 0-9 46.70 against the warm start's 61.54). To rerun it, on a copy of the model folder:
 #   "$py" -m training.train --env l2rpn_neurips_2020_track1 --model-dir <copy of $models/l2rpn_neurips_2020_track1> \
