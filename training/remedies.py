@@ -3,14 +3,16 @@
 The table builder (``training/action_set.py``) tries at most ``--sub-cap`` topologies of a substation per state,
 sampled; track 1's substation 16 (bus 48, 17 elements) has 65,505 of the grid's 66,810 unitary topologies, and
 the shipped table holds none of them. Yet after the attack on 44_45_126 that ends the februaries shorter than
-do-nothing, one of them (the load and the lines to 44 and 46 on one bus, the four units and the lines to 50, 53,
-65 and 68 on the other) takes max rho from 1.23 to 0.94 where the table's best leaves 1.1 (docs/lookahead.md).
+do-nothing, one of them (the load and the lines to 44, 46 and 49 on one bus, the four units and the lines to 47,
+50, 53, 65 and 68 on the other) takes max rho from 1.23 to 0.94 where the table's best leaves 1.12
+(docs/lookahead.md).
 
 This stage plays a submission's agent on training episodes and, every ``--every`` steps, asks the screen what
 losing each line the opponent may attack would leave: do-nothing first, then (where do-nothing is at ``--rho`` or
 above) every table topology. Where the table's best is still at ``--rho`` or above, the loss is *hard*, and the
 whole unitary topology space (each substation's topologies, at most ``--sample`` per substation, one fixed draw for
-the run) is screened after it. A greedy cover then picks up to ``--keep`` topologies: each time the one that lowers
+the run) is screened after it; the 50 best below the table's are kept. A greedy cover then picks up to ``--keep``
+topologies (a pick must beat the table's best by ``MARGIN`` on a loss to count there): each time the one that lowers
 the hard losses' best max rho the most in total (at least ``--min-gain``), counting only what it adds to the table
 and to the remedies already picked.
 
