@@ -45,7 +45,7 @@ from training.manifest import command_line, update_manifest
 from training.scenarios import check_training_seed, make_env
 from training.table_folder import finished_episodes, record_build, write_atomic
 
-#: the bias of an appended column, below any logit the shipped policies give (|logit| < 100 on the labels' states)
+#: the bias of an appended column, far below any logit (track 1's policy: |logit| <= 40.4 on its 672 labelled states)
 LAST = -1.0e4
 #: a topology remedies a hard loss when it leaves max rho this much below the table's best there
 MARGIN = 1e-3
