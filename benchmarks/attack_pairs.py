@@ -39,10 +39,10 @@ if str(ROOT) not in sys.path:
 
 from evaluation.inputs import UserError, check_seeds  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
-from submission.pipeline import dispatching  # noqa: E402
+from submission.pipeline import next_dispatch  # noqa: E402
 from submission.rules import table_label, table_rows  # noqa: E402
 from submission.screen import Screen  # noqa: E402
-from training.remedies import topology_space  # noqa: E402
+from training.remedies import finite, topology_space  # noqa: E402
 from training.scenarios import make_env  # noqa: E402
 
 
@@ -114,18 +114,21 @@ class Best:
     pairs_below: tuple[int, int]  # pairs below 1.0 and below 1.1
 
 
+def judged(result, lines: list[int], quiet_rho: float) -> np.ndarray:
+    """Each screened row's max rho (with ``lines``: after also losing the first, for the rows that keep the grid
+    itself below ``quiet_rho``, inf for the others); inf where the screen found none."""
+    value = result.risk if not lines else np.where(result.risk < quiet_rho, result.contingency_risk[:, 0], np.inf)
+    return finite(value)
+
+
 def screen_step(agent, env, obs, contingency: str | None, quiet_rho: float, firsts: int) -> tuple[Best, list]:
     """The best single table action and pair at ``obs`` (with ``contingency``: judged after also losing that
     line, among those that keep the grid itself below ``quiet_rho``), and every pair ranked, best first."""
     lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
-    next_dispatch = None
-    if dispatching(obs):  # the next step's setpoints are grid2op's optimiser's: do-nothing's simulation tells them
-        next_dispatch = np.asarray(obs.simulate(env.action_space({}))[0].actual_dispatch, dtype=np.float64)
+    nd = next_dispatch(obs, env.action_space({}))
 
     def risk(actions: list) -> np.ndarray:
-        result = agent.screen.score(obs, actions, contingencies=lines, next_dispatch=next_dispatch)
-        value = result.risk if not lines else np.where(result.risk < quiet_rho, result.contingency_risk[:, 0], np.inf)
-        return np.where(np.isfinite(value), value, np.inf)
+        return judged(agent.screen.score(obs, actions, contingencies=lines, next_dispatch=nd), lines, quiet_rho)
 
     found = list(table_rows(obs, agent.table, np.arange(len(agent.table)), env.action_space))
     labels, actions = [table_label(index) for index, _ in found], [action for _, action in found]
@@ -154,12 +157,9 @@ def space_step(env, obs, contingency: str | None, quiet_rho: float, sample: int)
     space, subs = topology_space(env.action_space, env.n_sub, sample, 10000)
     screen = Screen.build(env.action_space, space, env.parameters)
     lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
-    nd = None
-    if dispatching(obs):  # as in screen_step
-        nd = np.asarray(obs.simulate(env.action_space({}))[0].actual_dispatch, dtype=np.float64)
-    result = screen.score(obs, space, list(range(len(space))), contingencies=lines, next_dispatch=nd)
-    value = result.risk if not lines else np.where(result.risk < quiet_rho, result.contingency_risk[:, 0], np.inf)
-    value = np.where(np.isfinite(value), value, np.inf)
+    nd = next_dispatch(obs, env.action_space({}))
+    value = judged(screen.score(obs, space, list(range(len(space))), contingencies=lines, next_dispatch=nd),
+                   lines, quiet_rho)  # fmt: skip
     best = {int(sub): float(value[subs == sub].min()) for sub in np.unique(subs)}
     return sorted(best.items(), key=lambda x: x[1])
 

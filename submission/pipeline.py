@@ -89,6 +89,14 @@ def dispatching(obs: Any) -> bool:
     return bool(np.any(np.abs(obs.target_dispatch) > 1e-7) or np.any(np.abs(obs.actual_dispatch) > 1e-7))
 
 
+def next_dispatch(obs: Any, do_nothing: Any) -> np.ndarray | None:
+    """The next step's ``actual_dispatch`` the screen needs while a dispatch runs (do-nothing's simulation tells
+    it); None while none runs. For tools outside an act(): :meth:`Pipeline.begin` spends its budget on it."""
+    if not dispatching(obs):
+        return None
+    return np.asarray(obs.simulate(do_nothing)[0].actual_dispatch, dtype=np.float64)
+
+
 class Pipeline:
     """The stages of one act(), on one scorer and one :class:`~submission.search.Evaluator` (the step's budget)."""
 

@@ -99,3 +99,16 @@ def test_cli_refuses_a_grid_without_an_attacking_opponent(tmp_path, monkeypatch)
     with pytest.raises(SystemExit, match="no attacking opponent"):
         remedies.main(["--env", "l2rpn_case14_sandbox", "--out", str(tmp_path / "out")])
     assert not (tmp_path / "out").exists()
+
+
+def test_cli_refuses_to_resume_a_folder_built_with_other_settings(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "states.jsonl").write_text(json.dumps(hard(1.2, {})) + "\n")
+    settings = {"env": TRACK1, "seed": 10200, "every": 12, "max_steps": -1, "rho": 1.0, "sample": 8000}
+    (out / "build.json").write_text(json.dumps({"command": "earlier", "settings": settings}))
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    monkeypatch.setattr(remedies, "make_env", lambda name: pytest.fail("the settings are checked first"))
+    with pytest.raises(SystemExit, match=r"other settings: every 12 \(now 6\)"):
+        remedies.main(["--seed", "10200", "--every", "6", "--out", str(out)])
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing lost

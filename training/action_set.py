@@ -50,6 +50,7 @@ from training.table_folder import (
     install,
     read_build,
     record_build,
+    settings_error,
     write_atomic,
     write_labels,
 )
@@ -258,15 +259,7 @@ def recorded_settings(out: Path) -> dict | None:
 
 def resume_error(out: Path, args: BuildArgs) -> str | None:
     """Why ``out`` cannot be resumed with ``args``; None when it can or holds no states yet."""
-    if not (out / "states.jsonl").is_file() and not (out / "episodes_done.json").is_file():
-        return None
-    recorded, wanted = recorded_settings(out), episode_settings(args)
-    if recorded is None:
-        return f"{out} holds states but no record of the settings that built them; use another --out"
-    changed = [f"{k} {recorded.get(k)!r} (now {v!r})" for k, v in wanted.items() if recorded.get(k) != v]
-    if not changed:
-        return None
-    return f"{out} was built with other settings: {', '.join(changed)}; rerun with those or use another --out"
+    return settings_error(out, episode_settings(args), recorded_settings(out))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

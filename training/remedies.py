@@ -38,12 +38,12 @@ import numpy as np
 
 from submission.actions import save_table
 from submission.loader import find_model, make_agent
-from submission.pipeline import dispatching
+from submission.pipeline import next_dispatch
 from submission.screen import Screen
 from submission.threat import Opponent
 from training.manifest import command_line, update_manifest
 from training.scenarios import check_training_seed, make_env
-from training.table_folder import finished_episodes, record_build, write_atomic
+from training.table_folder import finished_episodes, record_build, settings_error, write_atomic
 
 #: the bias of an appended column, far below any logit (track 1's policy: |logit| <= 40.4 on its 672 labelled states)
 LAST = -1.0e4
@@ -97,31 +97,40 @@ def topology_key(action: Any) -> str:
     return "".join(str(int(x) + 1) for x in np.asarray(action.set_bus))
 
 
-def _finite(values: np.ndarray) -> np.ndarray:
+def finite(values: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values), values, np.inf)
 
 
 def look(obs: Any, agent: Any, space: Screen, space_actions: list, opponent: Opponent, rho: float, top: int) -> list:
     """The hard losses at ``obs``: per attackable line whose loss no table topology keeps below ``rho``, the
-    table's best and the ``top`` best topologies of the space below it (as {space index: max rho})."""
+    table's best and the ``top`` best topologies of the space below it (as {space index: max rho}).
+
+    One screen call per stage, every line in it a contingency (the rows' base flows are solved once for all: the
+    values match one call per line to ~1e-13). A topology within ``MARGIN`` of the table's best is a copy of a
+    table row (the space holds them), not a remedy, and is left out.
+    """
     lines = [int(x) for x in opponent.lines if obs.line_status[x]]
-    nd = None  # while a dispatch runs, the next step's setpoints are grid2op's optimiser's: do-nothing's tell them
-    if dispatching(obs):
-        nd = np.asarray(obs.simulate(agent.do_nothing)[0].actual_dispatch, dtype=np.float64)
+    nd = next_dispatch(obs, agent.do_nothing)
     dn = agent.screen.score(obs, [agent.do_nothing], contingencies=lines, next_dispatch=nd).contingency_risk[0]
+    keep = dn >= rho  # (NaN: the screen cannot model this state)
+    if not keep.any():
+        return []
+    lines, dn = np.asarray(lines)[keep], dn[keep]
+    everything = list(range(len(agent.table)))
+    table = agent.screen.score(obs, agent.table.actions, everything, contingencies=lines.tolist(), next_dispatch=nd)
+    table_best = np.minimum(dn, finite(table.contingency_risk).min(axis=0, initial=np.inf))
+    keep = table_best >= rho
+    if not keep.any():
+        return []
+    lines, dn, table_best = lines[keep], dn[keep], table_best[keep]
+    rows = list(range(len(space_actions)))
+    found = space.score(obs, space_actions, rows, contingencies=lines.tolist(), next_dispatch=nd)
     hard = []
-    for line, dn_risk in zip(lines, dn, strict=True):
-        if np.isnan(dn_risk) or dn_risk < rho:  # NaN: the screen cannot model this state
-            continue
-        everything = list(range(len(agent.table)))
-        table = agent.screen.score(obs, agent.table.actions, everything, contingencies=[line], next_dispatch=nd)
-        table_best = float(min(dn_risk, _finite(table.contingency_risk[:, 0]).min()))
-        if table_best < rho:
-            continue
-        found = space.score(obs, space_actions, list(range(len(space_actions))), contingencies=[line], next_dispatch=nd)
-        risk = _finite(found.contingency_risk[:, 0])
-        best = [int(i) for i in np.argsort(risk, kind="stable")[:top] if risk[i] < table_best]
-        hard.append({"line": line, "do_nothing": round(float(dn_risk), 5), "table_best": round(table_best, 5),
+    for j, line in enumerate(lines):
+        risk = finite(found.contingency_risk[:, j])
+        best = [int(i) for i in np.argsort(risk, kind="stable")[:top] if risk[i] < table_best[j] - MARGIN]
+        hard.append({"line": int(line), "do_nothing": round(float(dn[j]), 5),
+                     "table_best": round(float(table_best[j]), 5),
                      "better": {str(i): round(float(risk[i]), 5) for i in best}})  # fmt: skip
     return hard
 
@@ -204,6 +213,10 @@ def install(model_dir: Path, picks: list[tuple[int, float, int]], space_actions:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     started = time.perf_counter()
+    settings = {k: getattr(args, k) for k in ("env", "seed", "every", "max_steps", "rho", "sample")}
+    error = settings_error(args.out, settings)
+    if error:
+        raise SystemExit(error)
     env = make_env(args.env)
     if Opponent.from_env(env) is None:
         raise SystemExit(f"{args.env}: no attacking opponent this agent models, so no attack to find remedies for")
@@ -214,11 +227,7 @@ def main(argv: list[str] | None = None) -> None:
     space_actions, _ = topology_space(env.action_space, env.n_sub, args.sample, args.seed)
     space = Screen.build(env.action_space, space_actions, env.parameters)
     args.out.mkdir(parents=True, exist_ok=True)
-    settings = {k: getattr(args, k) for k in ("env", "seed", "every", "max_steps", "rho", "sample")}
-    settings_file = args.out / "settings.json"
-    if settings_file.is_file() and json.loads(settings_file.read_text()) != settings:
-        raise SystemExit(f"{args.out} holds losses found with {settings_file.read_text()}: use another --out")
-    write_atomic(settings_file, json.dumps(settings, indent=2) + "\n")
+    record_build(args.out, 0.0, settings)  # the settings, before any loss is written
     done = finished_episodes(args.out)
     for episode in range(args.episodes):
         if (episode, None) in done:

@@ -84,11 +84,28 @@ def read_build(out: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {"folder": str(out), "command": "unknown"}
 
 
+def settings_error(out: Path, wanted: dict, recorded: dict | None = None) -> str | None:
+    """Why ``out`` cannot be resumed with the settings ``wanted``; None when it can or holds no states yet.
+
+    ``recorded``: the settings its states were built with (default: build.json's, see :func:`record_build`).
+    """
+    out = Path(out)
+    if not (out / "states.jsonl").is_file() and not (out / "episodes_done.json").is_file():
+        return None
+    recorded = read_build(out).get("settings") if recorded is None else recorded
+    if recorded is None:
+        return f"{out} holds states but no record of the settings that built them; use another --out"
+    changed = [f"{k} {recorded.get(k)!r} (now {v!r})" for k, v in wanted.items() if recorded.get(k) != v]
+    if not changed:
+        return None
+    return f"{out} was built with other settings: {', '.join(changed)}; rerun with those or use another --out"
+
+
 def record_build(out: Path, wall: float, settings: dict) -> dict:
     """Add this call's wall time to ``out/build.json`` (calls that resume a folder add up) and return it.
 
-    ``settings`` (``episode_settings``) are what the folder's states are built with: ``resume_error`` refuses a
-    call with others once there are states.
+    ``settings`` are what the folder's states are built with: :func:`settings_error` refuses a call with others once
+    there are states. Record them (``wall`` 0) before the first state is written.
     """
     previous = read_build(out).get("wall_seconds", 0.0)
     build = {
