@@ -21,6 +21,7 @@ correction), one markdown row an episode.
     python benchmarks/attack_pairs.py --seed 5 --scenario 1 --step 755 --contingency 62_63_160
     python benchmarks/attack_pairs.py --lost runs/val/t1_*.json          # validation episodes (seeds >= 10000)
     python benchmarks/attack_pairs.py --seed 50753 --scenario 1 --step 99 --space 70000   # the whole topology space
+    python benchmarks/attack_pairs.py --seed 50791 --scenario 1 --step 157 --lines        # lines switched off
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--show", type=int, default=5, help="best singles and pairs printed (default: %(default)s)")
     p.add_argument("--space", type=int, metavar="SAMPLE", help="one episode: also every unitary topology of the "
                    "grid, at most SAMPLE per substation (training.remedies' draw), not only the table's")  # fmt: skip
+    p.add_argument("--lines", action="store_true", help="one episode: also every line switched off, alone and with "
+                   "each table row (for the --firsts best lines)")  # fmt: skip
     args = p.parse_args(argv)
     if args.lost is None and (args.seed is None or args.scenario is None or args.step is None):
         p.error("give --seed, --scenario and --step (one episode), or --lost FILES")
@@ -164,6 +167,32 @@ def space_step(env, obs, contingency: str | None, quiet_rho: float, sample: int)
     return sorted(best.items(), key=lambda x: x[1])
 
 
+def line_step(agent, env, obs, contingency: str | None, quiet_rho: float, firsts: int) -> tuple[list, list]:
+    """Every connected line switched off at ``obs`` (max rho, judged as :func:`screen_step` judges the table's),
+    best first; and for the ``firsts`` best of them, the best table row played with it (one line and one
+    substation in one action, as the rules allow), best first."""
+    lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+    nd = next_dispatch(obs, env.action_space({}))
+    off = [int(k) for k in np.flatnonzero(obs.line_status) if k not in lines]
+    actions = [env.action_space({"set_line_status": [(k, -1)]}) for k in off]
+    screen = Screen.build(env.action_space, actions, env.parameters)
+    value = judged(screen.score(obs, actions, list(range(len(actions))), contingencies=lines, next_dispatch=nd),
+                   lines, quiet_rho)  # fmt: skip
+    singles = sorted(((str(env.name_line[k]), float(v)) for k, v in zip(off, value, strict=True)), key=lambda x: x[1])
+    rows = list(table_rows(obs, agent.table, np.arange(len(agent.table)), env.action_space))
+    with_row = []
+    for name, _ in singles[:firsts]:
+        k = int(np.flatnonzero(env.name_line == name)[0])
+        ends = [env.line_or_pos_topo_vect[k], env.line_ex_pos_topo_vect[k]]
+        apart = [(index, action) for index, action in rows if not np.asarray(action.set_bus)[ends].any()]
+        both = [env.action_space({"set_line_status": [(k, -1)]}) + action for _, action in apart]
+        risk = judged(agent.screen.score(obs, both, contingencies=lines, next_dispatch=nd), lines, quiet_rho)
+        if risk.size:  # (a row that sets the line's own ends would reconnect it: left out)
+            best = int(np.argmin(risk))
+            with_row.append((f"{name} off + {table_label(apart[best][0])}", float(risk[best])))
+    return singles, sorted(with_row, key=lambda x: x[1])
+
+
 def one_episode(args: argparse.Namespace, env, agent) -> None:
     obs = replay(env, agent, args.seed, _scenario(args.scenario), args.step)
     over = np.flatnonzero(obs.rho > 1.0)
@@ -179,6 +208,10 @@ def one_episode(args: argparse.Namespace, env, agent) -> None:
         found = space_step(env, obs, args.contingency, args.quiet_rho, args.space)
         print(f"the whole unitary space (at most {args.space} a substation), best per substation: " + ", ".join(
             f"sub {sub} {value:.3f}" for sub, value in found[: args.show]))  # fmt: skip
+    if args.lines:
+        singles, with_row = line_step(agent, env, obs, args.contingency, args.quiet_rho, args.firsts)
+        print("one line switched off, best: " + ", ".join(f"{n} {v:.3f}" for n, v in singles[: args.show]))
+        print("with a table row, best: " + ", ".join(f"{n} {v:.3f}" for n, v in with_row[: args.show]))
 
 
 def lost_episodes(paths: list[Path]) -> list[dict]:

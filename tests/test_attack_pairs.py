@@ -1,13 +1,14 @@
 """benchmarks/attack_pairs.py: --lost, the attack that ended each lost episode, screened before and after it; --space,
-the whole topology space beside the table."""
+the whole topology space beside the table; --lines, lines switched off."""
 
 import json
 import shutil
 
+import numpy as np
 import pytest
 from helpers import SUBMISSION, env
 
-from benchmarks.attack_pairs import lost_episodes, main, space_step
+from benchmarks.attack_pairs import line_step, lost_episodes, main, space_step
 from submission.loader import make_agent
 from submission.screen import Screen
 from training import configure
@@ -62,3 +63,18 @@ def test_the_whole_space_is_no_worse_than_the_table_on_any_substation():
     table = screen.score(obs, agent.table.actions, list(range(len(agent.table)))).risk
     for sub, value in zip(agent.table.sub_ids, table, strict=True):
         assert value >= best[int(sub)] - 1e-9
+
+
+def test_lines_switched_off_are_screened_as_simulate_plays_them():
+    grid = env("l2rpn_case14_sandbox")
+    agent = make_agent(grid, SUBMISSION)
+    agent.screen = Screen.build(grid.action_space, agent.table.actions, grid.parameters)  # case14 ships it off
+    obs = grid.reset(seed=0, options={"time serie id": 0})
+    singles, with_row = line_step(agent, grid, obs, None, 0.95, 3)
+    assert len(singles) == int(obs.line_status.sum()) and len(with_row) == 3
+    assert [v for _, v in singles] == sorted(v for _, v in singles)
+    for name, value in singles[:3]:  # the best, where a power flow converges, as obs.simulate plays them
+        line = int(np.flatnonzero(grid.name_line == name)[0])
+        simulated, _, done, _ = obs.simulate(grid.action_space({"set_line_status": [(line, -1)]}))
+        assert not done and simulated.rho.max() == pytest.approx(value, abs=1e-3)
+    assert all(" off + table:" in label for label, _ in with_row)
