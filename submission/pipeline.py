@@ -241,11 +241,9 @@ class Pipeline:
         ``guard_limit``; with ``guard_remedy``, min(``guard_limit``, ``guard_remedy`` + the line's *remedy gain*)
         for each line whose loss (``losses``: do-nothing's max rho after it) is within :data:`GUARD_BAND` of
         ``guard_remedy`` or above. The remedy gain is how far the best of the policy's top-K table topologies,
-        played with the loss, lowers max rho below do-nothing's after it, and where they leave it at ``widen_rho``
-        or above, the best of the whole table (the corrective search's answer to that attack, widened as
-        :meth:`risk_step` widens): a loss that no topology absorbs gets a limit near ``guard_remedy``. Gains are
-        kept in the watch for :data:`REMEDY_STEPS` steps on the same topology and line status. None: the rows are
-        spent."""
+        played with the loss, lowers max rho below do-nothing's after it (the corrective search's first answer to
+        that attack): a loss that no topology absorbs gets a limit near ``guard_remedy``. Gains are kept in the
+        watch for :data:`REMEDY_STEPS` steps on the same topology and line status. None: the rows are spent."""
         s, watch, obs = self.settings, self.watch, step.obs
         limits = np.full(lines.size, s.guard_limit, dtype=np.float64)
         if s.guard_remedy is None:
@@ -259,39 +257,22 @@ class Pipeline:
 
         stale = [j for j in need if not fresh(int(lines[j]))]
         if stale:
-            ranking = top_k(self.policy.scores(obs), len(self.table))
-            at_once = s.widen_rho is not None and s.widen_rho <= 0
-            lost = [int(lines[j]) for j in stale]
-            after = self._after_loss(step, ranking if at_once else ranking[: s.k], lost)
-            if after is None:
+            if self._rows_spent():
                 return None
-            # as the corrective search widens: the rest of the table where the top-K leave the loss at widen_rho
-            wide = np.flatnonzero(~(after < s.widen_rho)) if s.widen_rho is not None and not at_once else []
-            if len(wide) and s.k < len(ranking):
-                more = self._after_loss(step, ranking[s.k :], [lost[i] for i in wide])
-                if more is None:
-                    return None
-                after[wide] = np.minimum(after[wide], more)
+            table = self._table_candidates(obs, top_k(self.policy.scores(obs), s.k))
+            result = self.scorer.screen.score(
+                obs, [c.action for c in table], [c.table_index for c in table], [int(lines[j]) for j in stale],
+                next_dispatch=step.next_dispatch, approximate_redispatch=True,
+            )  # fmt: skip
+            self._count(int(result.n_rows))
+            usable = np.asarray(result.supported, dtype=bool) & np.isfinite(result.risk)
+            after = np.where(usable[:, None], result.contingency_risk, np.inf).min(axis=0, initial=np.inf)
             for j, remedied in zip(stale, after, strict=True):
                 gain = float(losses[j] - remedied) if np.isfinite(remedied) else 0.0
                 watch.gains[int(lines[j])] = (max(gain, 0.0), watch.step, key)
         for j in need:
             limits[j] = min(s.guard_limit, s.guard_remedy + watch.gains[int(lines[j])][0])
         return limits
-
-    def _after_loss(self, step: Step, ranking: np.ndarray, lines: list[int]) -> np.ndarray | None:
-        """Per line of ``lines``, the lowest screened max rho after its loss among the table rows of ``ranking``
-        the rules allow (inf: none usable); None when the rows are spent."""
-        if self._rows_spent():
-            return None
-        table = self._table_candidates(step.obs, ranking)
-        result = self.scorer.screen.score(
-            step.obs, [c.action for c in table], [c.table_index for c in table], lines,
-            next_dispatch=step.next_dispatch, approximate_redispatch=True,
-        )  # fmt: skip
-        self._count(int(result.n_rows))
-        usable = np.asarray(result.supported, dtype=bool) & np.isfinite(result.risk)
-        return np.where(usable[:, None], result.contingency_risk, np.inf).min(axis=0, initial=np.inf)
 
     def _contingency_excess(
         self,
