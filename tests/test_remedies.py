@@ -3,12 +3,14 @@ ranked after it, the MANIFEST), the topology space's fixed draw, and the CLI's r
 
 import json
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from submission.loader import make_agent
 from submission.policy import top_k
+from submission.screen import Screen
 from tests.helpers import SUBMISSION, env
 from training import remedies
 from training.manifest import sha256
@@ -55,6 +57,40 @@ def test_topology_space_draws_at_most_sample_per_substation_the_same_way_each_ti
     assert [remedies.topology_key(a) for a in drawn] == [remedies.topology_key(a) for a in again]
     keys = {remedies.topology_key(a) for a in full}
     assert len(keys) == len(full) and {remedies.topology_key(a) for a in drawn} <= keys
+
+
+class _Rows(list):
+    """A table of a few rows, as ``look`` reads one."""
+
+    @property
+    def actions(self):
+        return list(self)
+
+
+def test_look_screens_every_line_at_once_as_one_line_at_a_time():
+    grid = env("l2rpn_case14_sandbox")
+    rows = _Rows(make_agent(grid, SUBMISSION).table.actions[:2])  # a short table: the space has better rows
+    agent = SimpleNamespace(table=rows, do_nothing=grid.action_space({}),
+                            screen=Screen.build(grid.action_space, rows, grid.parameters))  # fmt: skip
+    space, _ = remedies.topology_space(grid.action_space, grid.n_sub, 10**6, 10000)  # case14's whole space
+    screen = Screen.build(grid.action_space, space, grid.parameters)
+    obs = grid.reset(seed=0, options={"time serie id": 0})
+    opponent = SimpleNamespace(lines=np.arange(8))  # case14 has no opponent: eight of its lines stand in
+    dn = agent.screen.score(obs, [agent.do_nothing], contingencies=list(range(8))).contingency_risk[0]
+    rho = float(np.median(dn))  # some lines hard, some not
+    expected = []
+    for line in range(8):  # one line at a time, as before the batching
+        table = agent.screen.score(obs, rows.actions, list(range(len(rows))), contingencies=[line])
+        best = min(dn[line], remedies.finite(table.contingency_risk[:, 0]).min())
+        if dn[line] < rho or best < rho:
+            continue
+        found = screen.score(obs, space, list(range(len(space))), contingencies=[line])
+        risk = remedies.finite(found.contingency_risk[:, 0])
+        better = [i for i in np.argsort(risk, kind="stable")[:10] if risk[i] < best - remedies.MARGIN]
+        expected.append((line, round(best, 5), {str(i): round(float(risk[i]), 5) for i in better}))
+    assert 1 < len(expected) < 8 and any(better for _, _, better in expected)
+    found = remedies.look(obs, agent, screen, space, opponent, rho, top=10)
+    assert [(r["line"], r["table_best"], r["better"]) for r in found] == expected
 
 
 def test_install_appends_new_topologies_ranked_after_the_policys_and_records_them(tmp_path):
