@@ -117,6 +117,11 @@ class Best:
     pairs_below: tuple[int, int]  # pairs below 1.0 and below 1.1
 
 
+def _lost(env, contingency: str | None) -> list[int]:
+    """The line ``--contingency`` names, as the screen's contingency list (empty without one)."""
+    return [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+
+
 def judged(result, lines: list[int], quiet_rho: float) -> np.ndarray:
     """Each screened row's max rho (with ``lines``: after also losing the first, for the rows that keep the grid
     itself below ``quiet_rho``, inf for the others); inf where the screen found none."""
@@ -127,7 +132,7 @@ def judged(result, lines: list[int], quiet_rho: float) -> np.ndarray:
 def screen_step(agent, env, obs, contingency: str | None, quiet_rho: float, firsts: int) -> tuple[Best, list]:
     """The best single table action and pair at ``obs`` (with ``contingency``: judged after also losing that
     line, among those that keep the grid itself below ``quiet_rho``), and every pair ranked, best first."""
-    lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+    lines = _lost(env, contingency)
     nd = next_dispatch(obs, env.action_space({}))
 
     def risk(actions: list) -> np.ndarray:
@@ -159,7 +164,7 @@ def space_step(env, obs, contingency: str | None, quiet_rho: float, sample: int)
     most ``sample`` per substation), judged as :func:`screen_step` judges the table's, best first."""
     space, subs = topology_space(env.action_space, env.n_sub, sample, 10000)
     screen = Screen.build(env.action_space, space, env.parameters)
-    lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+    lines = _lost(env, contingency)
     nd = next_dispatch(obs, env.action_space({}))
     value = judged(screen.score(obs, space, list(range(len(space))), contingencies=lines, next_dispatch=nd),
                    lines, quiet_rho)  # fmt: skip
@@ -171,25 +176,26 @@ def line_step(agent, env, obs, contingency: str | None, quiet_rho: float, firsts
     """Every connected line switched off at ``obs`` (max rho, judged as :func:`screen_step` judges the table's),
     best first; and for the ``firsts`` best of them, the best table row played with it (one line and one
     substation in one action, as the rules allow), best first."""
-    lines = [] if contingency is None else [int(np.flatnonzero(env.name_line == contingency)[0])]
+    lines = _lost(env, contingency)
     nd = next_dispatch(obs, env.action_space({}))
     off = [int(k) for k in np.flatnonzero(obs.line_status) if k not in lines]
     actions = [env.action_space({"set_line_status": [(k, -1)]}) for k in off]
     screen = Screen.build(env.action_space, actions, env.parameters)
     value = judged(screen.score(obs, actions, list(range(len(actions))), contingencies=lines, next_dispatch=nd),
                    lines, quiet_rho)  # fmt: skip
-    singles = sorted(((str(env.name_line[k]), float(v)) for k, v in zip(off, value, strict=True)), key=lambda x: x[1])
+    order = np.argsort(value, kind="stable")
     rows = list(table_rows(obs, agent.table, np.arange(len(agent.table)), env.action_space))
     with_row = []
-    for name, _ in singles[:firsts]:
-        k = int(np.flatnonzero(env.name_line == name)[0])
+    for i in order[:firsts]:
+        k, name = off[i], env.name_line[off[i]]
         ends = [env.line_or_pos_topo_vect[k], env.line_ex_pos_topo_vect[k]]
         apart = [(index, action) for index, action in rows if not np.asarray(action.set_bus)[ends].any()]
-        both = [env.action_space({"set_line_status": [(k, -1)]}) + action for _, action in apart]
+        both = [actions[i] + action for _, action in apart]
         risk = judged(agent.screen.score(obs, both, contingencies=lines, next_dispatch=nd), lines, quiet_rho)
         if risk.size:  # (a row that sets the line's own ends would reconnect it: left out)
             best = int(np.argmin(risk))
             with_row.append((f"{name} off + {table_label(apart[best][0])}", float(risk[best])))
+    singles = [(str(env.name_line[off[i]]), float(value[i])) for i in order]
     return singles, sorted(with_row, key=lambda x: x[1])
 
 

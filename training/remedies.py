@@ -43,7 +43,7 @@ from submission.screen import Screen
 from submission.threat import Opponent
 from training.manifest import command_line, update_manifest
 from training.scenarios import check_training_seed, make_env
-from training.table_folder import finished_episodes, record_build, settings_error, write_atomic
+from training.table_folder import finished_episodes, read_build, record_build, settings_error, write_atomic
 
 #: the bias of an appended column, far below any logit (track 1's policy: |logit| <= 40.4 on its 672 labelled states)
 LAST = -1.0e4
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     started = time.perf_counter()
     settings = {k: getattr(args, k) for k in ("env", "seed", "every", "max_steps", "rho", "sample")}
-    error = settings_error(args.out, settings)
+    error = settings_error(args.out, settings, read_build(args.out).get("settings"))
     if error:
         raise SystemExit(error)
     env = make_env(args.env)

@@ -84,15 +84,14 @@ def read_build(out: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {"folder": str(out), "command": "unknown"}
 
 
-def settings_error(out: Path, wanted: dict, recorded: dict | None = None) -> str | None:
+def settings_error(out: Path, wanted: dict, recorded: dict | None) -> str | None:
     """Why ``out`` cannot be resumed with the settings ``wanted``; None when it can or holds no states yet.
 
-    ``recorded``: the settings its states were built with (default: build.json's, see :func:`record_build`).
+    ``recorded``: the settings its states were built with (build.json's, :func:`record_build`; None: unknown).
     """
     out = Path(out)
     if not (out / "states.jsonl").is_file() and not (out / "episodes_done.json").is_file():
         return None
-    recorded = read_build(out).get("settings") if recorded is None else recorded
     if recorded is None:
         return f"{out} holds states but no record of the settings that built them; use another --out"
     changed = [f"{k} {recorded.get(k)!r} (now {v!r})" for k, v in wanted.items() if recorded.get(k) != v]
