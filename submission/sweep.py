@@ -84,15 +84,16 @@ class Sweeper:
         for name in ("load", "gen", "line_or", "line_ex", "storage"):
             pos = np.asarray(getattr(cls, f"{name}_pos_topo_vect"), dtype=np.int64)
             self._kinds[pos], self._ids[pos] = getattr(ls.ElementType, name), np.arange(pos.size)
+        self._elements = list(zip(self._kinds.tolist(), self._ids.tolist(), strict=True))  # per position, as Python
         self._ends = (np.asarray(cls.line_or_pos_topo_vect), np.asarray(cls.line_ex_pos_topo_vect))
 
     def topo_action(self, set_bus: np.ndarray, status: np.ndarray) -> Any:
         """The lightsim2grid ``TopoAction`` of grid2op set_bus / set_line_status vectors."""
-        topo = self._ls.TopoAction()
-        for pos in np.flatnonzero(set_bus):
-            topo.add_element(self._kinds[pos], int(self._ids[pos]), int(set_bus[pos]))
-        for line in np.flatnonzero(status):
-            topo.set_line_status(int(line), int(status[line]))
+        topo, elements, buses = self._ls.TopoAction(), self._elements, set_bus.tolist()
+        for pos in np.flatnonzero(set_bus).tolist():  # Python ints: pybind11 converts them ~10x faster than numpy's
+            topo.add_element(*elements[pos], buses[pos])
+        for line in np.flatnonzero(status).tolist():
+            topo.set_line_status(line, int(status[line]))
         return topo
 
     def simulate(self, state: State, rows: list[Row], lost: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
