@@ -19,7 +19,6 @@ from .episodes import Timeline
 
 AGENT_KINDS = {  # kind -> (colour, marker), in the order of the rows
     "table": ("tab:blue", "o"),
-    "pair": ("tab:orange", "D"),
     "reconnect": ("tab:green", "^"),
     "revert": ("tab:olive", "v"),
     "redispatch": ("tab:purple", "s"),

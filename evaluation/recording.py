@@ -97,7 +97,6 @@ def episode_stats(episode: dict, highres_calls: int) -> dict:
         "n_exceptions": counters["n_exceptions"],
         "budget_spent_steps": sum(bool(s) for s in spent) if spent else None,
         "guard_steps": sum(row.get("kind") == "guard" for row in episode["steps"]) if episode["steps"] else None,
-        "pair_steps": sum(row.get("kind") == "pair" for row in episode["steps"]) if episode["steps"] else None,
         "max_simulate_step": most(episode["steps"], "n_simulate"),
         "max_screened_step": most(episode["steps"], "n_screened"),
         "first_traceback": episode["first_traceback"],

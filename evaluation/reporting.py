@@ -17,7 +17,7 @@ from .inputs import env_sources
 from .loading import import_submission, submission_dir
 
 COLUMNS = ["scenario", "seed", "score", "steps/total", "do-nothing", "sim/step", "screen/step", "fallbacks"]
-COLUMNS += ["exceptions", "budget out", "guarded", "pairs", "act p50 ms", "act p99 ms", "act max ms"]
+COLUMNS += ["exceptions", "budget out", "guarded", "act p50 ms", "act p99 ms", "act max ms"]
 
 
 def score_and_report(
@@ -69,7 +69,7 @@ def summarize(episodes: list[dict]) -> dict:
         return None if None in values else float(np.mean(values))
 
     def total(key: str) -> int | None:
-        values = [e.get(key) for e in episodes]
+        values = [e[key] for e in episodes]
         return None if None in values else int(sum(values))
 
     return {
@@ -82,7 +82,6 @@ def summarize(episodes: list[dict]) -> dict:
         "total_exceptions": total("n_exceptions"),
         "total_budget_spent_steps": total("budget_spent_steps"),
         "total_guard_steps": total("guard_steps"),
-        "total_pair_steps": total("pair_steps"),
         "mean_act_p50_ms": mean("act_p50_ms"),
         "mean_act_p99_ms": mean("act_p99_ms"),
         "max_act_ms": max(e["act_max_ms"] for e in episodes),
@@ -102,7 +101,7 @@ def table(title: str, episodes: list[dict], summary: dict) -> str:
         [e["scenario"], str(e["seed"]), f"{e['score']:.2f}", f"{e['steps']}/{e['total_steps']}"]
         + [str(e["do_nothing_steps"]), f"{e['simulate_per_step']:.2f}", fmt(e["screened_per_step"], ".1f")]
         + [fmt(e["n_fallbacks"], "d"), fmt(e["n_exceptions"], "d"), fmt(e["budget_spent_steps"], "d")]
-        + [fmt(e["guard_steps"], "d"), fmt(e.get("pair_steps"), "d")]
+        + [fmt(e["guard_steps"], "d")]
         + [f"{e['act_p50_ms']:.2f}", f"{e['act_p99_ms']:.2f}", f"{e['act_max_ms']:.1f}"]
         for e in episodes
     ]
@@ -112,7 +111,7 @@ def table(title: str, episodes: list[dict], summary: dict) -> str:
         + [f"{s['mean_do_nothing_steps']:.1f}", f"{s['mean_simulate_per_step']:.2f}"]
         + [fmt(s["mean_screened_per_step"], ".1f"), fmt(s["total_fallbacks"], "d", " total")]
         + [fmt(s["total_exceptions"], "d", " total"), fmt(s["total_budget_spent_steps"], "d", " total")]
-        + [fmt(s["total_guard_steps"], "d", " total"), fmt(s["total_pair_steps"], "d", " total")]
+        + [fmt(s["total_guard_steps"], "d", " total")]
         + [f"{s['mean_act_p50_ms']:.2f}", f"{s['mean_act_p99_ms']:.2f}"]
         + [f"{s['max_act_ms']:.1f} max"]
     )

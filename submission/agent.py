@@ -35,7 +35,7 @@ from .threat import Opponent, Watch
 
 logger = logging.getLogger(__name__)
 
-KINDS = ("do-nothing", "table", "pair", "reconnect", "revert", "redispatch", "guard", "fallback")
+KINDS = ("do-nothing", "table", "reconnect", "revert", "redispatch", "guard", "fallback")
 
 
 def action_kind(label: str) -> str:

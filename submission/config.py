@@ -122,12 +122,6 @@ SCHEMA: dict[str, Key] = {
     ),
     "guard_rho": Key(0.9, _number(0.0, 10.0), "guard shifts keep the grid's own max rho below this"),
     "guard_gain": Key(0.001, _number(0.0, 10.0), "guard shifts lower the expected post-attack excess by at least this"),
-    "pair_rho": Key(
-        None,
-        _number(0.0, 10.0, none=True),
-        "when one step's best leaves max rho at this or above, two-step table sequences are screened and the first of "
-        "one that brings it below is played (null: never)",
-    ),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),
     "max_rows_per_step": Key(None, _integer(1, 10_000_000, none=True), "screened rows per step at most"),
     "max_ms_per_step": Key(1000.0, _number(1.0, 60_000.0), "wall-clock budget of one act() in ms (the safety net)"),

@@ -42,7 +42,6 @@ class Settings:
     guard_rho: float
     guard_gain: float
     guard_remedy: float | None
-    pair_rho: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -55,7 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("pair_rho", float),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -82,10 +81,6 @@ GUARD_TOLERANCE = 1e-3
 #: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
 #: the line status changes
 REMEDY_STEPS = 12
-#: a two-step sequence (config ``pair_rho``) opens with one of this many best table rows by their screened max rho
-PAIR_FIRSTS = 40
-#: and goes on with one of this many best (on another substation)
-PAIR_SECONDS = 100
 
 
 def dispatching(obs: Any) -> bool:
@@ -122,8 +117,8 @@ class Pipeline:
         self.reset()
 
     def reset(self) -> None:
-        """Start of an episode: forget the last step's generator schedule and the last sequence opened."""
-        self.n_screened, self.schedule, self.paired_step = 0, None, -2
+        """Start of an episode: forget the last step's generator schedule."""
+        self.n_screened, self.schedule = 0, None
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
@@ -370,57 +365,7 @@ class Pipeline:
             ranked_only = s.shift_confirm is not None and not lost and step.next_dispatch is not None
             approximate = lost or s.shift_confirm is not None
             found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
-        if s.pair_rho is not None and not self.evaluate.exhausted:
-            found = self._pairs(step, found) or found
         return found
-
-    def _pairs(self, step: Step, found: SearchResult | None) -> SearchResult | None:
-        """The first of a two-step sequence of table topologies, when one step's best (``found``: topology and
-        shifts; None: do-nothing) leaves max rho at ``pair_rho`` or above, or None.
-
-        Every table row the rules allow is screened alone; each of the :data:`PAIR_FIRSTS` best that trips no line
-        at the next step (the screen's protections) opens pairs with each of the :data:`PAIR_SECONDS` best on
-        another substation, the two screened together (:meth:`~submission.screen.Screen.score_pairs`: where two
-        steps of one substation each lead). When the best pair brings max rho below ``pair_rho``, its first is
-        simulated and played if the simulation trips no line and ends nothing: the next step's own search then
-        plays the second, or better. No sequence opens on the step after one opened (its second's step)."""
-        s, obs, screen = self.settings, step.obs, getattr(self.scorer, "screen", None)
-        current = found.risk if found is not None else step.do_nothing
-        now = int(obs.current_step)
-        if screen is None or (current is not None and current < s.pair_rho) or self.paired_step == now - 1:
-            return None
-        rows = [(i, a) for i, a in rules.table_rows(obs, self.table, np.arange(len(self.table)), self.space)]
-        rows = [(i, a) for i, a in rows if a is self.table[i]]  # a stripped row is not the table's: left out
-        if not rows or self._rows_spent():
-            return None
-        index = np.array([i for i, _ in rows], dtype=np.int64)
-        alone = screen.score(obs, [a for _, a in rows], index.tolist(), next_dispatch=step.next_dispatch)
-        self._count(int(alone.n_rows))
-        if alone.tripped is None:
-            return None
-        value = np.where(np.isfinite(alone.risk), alone.risk, np.inf)
-        order = np.argsort(value, kind="stable")
-        safe = np.isfinite(value) & ~alone.tripped.any(axis=1)
-        firsts = [k for k in order[:PAIR_FIRSTS] if safe[k]]
-        seconds = [k for k in order[:PAIR_SECONDS] if np.isfinite(value[k])]
-        subs = self.table.sub_ids[index]
-        pairs = [(a, b) for a in firsts for b in seconds if subs[a] != subs[b]]
-        if not pairs or self._rows_spent():
-            return None
-        both = screen.score_pairs(obs, index[[a for a, _ in pairs]], index[[b for _, b in pairs]], step.next_dispatch)
-        self._count(int(both.n_rows))
-        together = np.where(np.isfinite(both.risk), both.risk, np.inf)
-        best = int(np.argmin(together))
-        if not together[best] < s.pair_rho:
-            return None
-        first, second = (int(index[k]) for k in pairs[best])
-        risk_first = self.evaluate(obs, self.table[first], overtime=True)
-        sim = self.evaluate.last_obs
-        kept = np.asarray(obs.line_status, dtype=bool) & (np.asarray(obs.time_next_maintenance) != 1)
-        if risk_first is None or sim is None or np.any(kept & ~np.asarray(sim.line_status, dtype=bool)):
-            return None
-        self.paired_step = now
-        return SearchResult(self.table[first], f"pair:{first}>{second}", risk_first, len(rows) + len(pairs))
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model

@@ -42,8 +42,8 @@ class ScreenResult:
     """Per candidate: ``risk`` (max rho; NaN unsupported, inf game over), ``losses`` (MW: generation minus loads),
     ``supported``, ``contingency_risk`` (candidates x contingencies: max rho after also losing that outage's
     lines; inf when it diverges or splits the grid); ``n_rows``: the rows power-flowed (contingencies and
-    protection trips too); ``rho``: each modelled candidate's rho per line after the protections, and ``tripped``
-    the lines the protections took out (None: no candidate was modelled)."""
+    protection trips too); ``rho``: each modelled candidate's rho per line after the protections (None: no
+    candidate was modelled)."""
 
     risk: np.ndarray
     losses: np.ndarray
@@ -51,7 +51,6 @@ class ScreenResult:
     contingency_risk: np.ndarray
     n_rows: int = 0
     rho: np.ndarray | None = None
-    tripped: np.ndarray | None = None
 
     @classmethod
     def unsupported(cls, n: int, n_contingencies: int) -> ScreenResult:
@@ -191,36 +190,6 @@ class Screen:
         except Exception as exc:  # the screen only ranks: a failure sends every row to obs.simulate
             logger.warning("screen: cannot screen this observation (%r); every row goes to simulate", exc)
             return ScreenResult.unsupported(n, len(lines))
-
-    def score_pairs(
-        self, obs: Any, firsts: Sequence[int], seconds: Sequence[int], next_dispatch: np.ndarray | None = None
-    ) -> ScreenResult:
-        """Per (first, second) table index: the two table rows played together, screened as :meth:`score` screens
-        one action. Rows of two substations reach the topology that two steps of one substation each reach; each
-        pair is judged on the next step's forecast. A row that redispatches, or that no conversion has, gives an
-        unsupported pair."""
-        f, g = np.asarray(firsts, dtype=np.int64), np.asarray(seconds, dtype=np.int64)
-        if f.shape != g.shape:
-            raise ValueError(f"{f.size} first and {g.size} second table indices")
-        if f.size and (min(f.min(), g.min()) < 0 or max(f.max(), g.max()) >= len(self._table)):
-            raise ValueError(f"pair indices outside the table's {len(self._table)} rows")
-        try:
-            state = self._state(obs, next_dispatch, False) if f.size else None
-            if state is None:
-                return ScreenResult.unsupported(f.size, 0)
-            self.observe(obs)
-            bus, status = self._table_vectors
-            set_bus = np.where(bus[g] != 0, bus[g], bus[f])
-            set_status = np.where(status[g] != 0, status[g], status[f])
-            usable = [
-                self._table[a] is not None and self._table[b] is not None and self._table[a].redispatch is None
-                and self._table[b].redispatch is None for a, b in zip(f.tolist(), g.tolist(), strict=True)
-            ]  # fmt: skip
-            rows = [self._row(set_bus[k], set_status[k], None) if ok else None for k, ok in enumerate(usable)]
-            return self._run(state, [self._prepare(state, r) for r in rows], [])
-        except Exception as exc:  # as score: the screen only ranks
-            logger.warning("screen: cannot screen these pairs (%r); none is played", exc)
-            return ScreenResult.unsupported(f.size, 0)
 
     def _row(self, set_bus: np.ndarray, status: np.ndarray, redispatch: np.ndarray | None) -> Row:
         touches = (set_bus[self._ends[0]] != 0) | (set_bus[self._ends[1]] != 0) | (status != 0)
@@ -392,6 +361,4 @@ class Screen:
         result.contingency_risk[idx] = contingency
         result.rho = np.full((len(rows), rho.shape[1]), np.nan)
         result.rho[idx] = rho[: idx.size]
-        result.tripped = np.zeros((len(rows), rho.shape[1]), dtype=bool)
-        result.tripped[idx] = lost[: idx.size]  # the sweep's protections add each row's trips to its lost lines
         return result

@@ -106,10 +106,11 @@ def test_track1_table_matches_simulate_slack_moves_included(track1):
 def test_unsupported_rows_are_nan_and_leave_the_others_alone(track1):
     e, table, screen = track1
     obs = stepped(e, 0, [])
+    alone = screen.score(obs, table.actions[:2], [0, 1])  # first: the screen finds the slack at its first state
     slack_off = e.action_space({"set_bus": np.where(np.arange(obs.dim_topo) == screen._slack_pos[0], -1, 0)})
     result = screen.score(obs, [table[0], slack_off, table[1]], [0, None, 1])
     assert result.supported.tolist() == [True, False, True] and np.isnan(result.risk[1])
-    np.testing.assert_allclose(result.risk[[0, 2]], screen.score(obs, table.actions[:2], [0, 1]).risk, atol=1e-12)
+    np.testing.assert_allclose(result.risk[[0, 2]], alone.risk, atol=1e-12)
 
 
 def line_on_bus2_disconnected(e, table, screen):
@@ -326,43 +327,3 @@ def test_the_screens_of_one_observation_share_its_state(case14, monkeypatch):
     screen.score(later, table.actions[:5], list(range(5)))
     assert calls == [1]  # another observation: its own state
     assert_matches(later, screen.score(later, table.actions, list(range(len(table)))), table.actions)
-
-
-def test_tripped_lines_are_the_lines_simulate_disconnects(track1):
-    """Two steps before the stressed state above (step 134, counters at 3) the protections trip lines in nearly
-    every row: ``tripped`` names the lines obs.simulate finds disconnected, row by row."""
-    e, table, screen = track1
-    obs = e.reset(seed=35, options={"time serie id": 1})
-    while obs.current_step < 134:
-        obs, _, done, _ = e.step(e.action_space())
-    sample = list(range(0, len(table), 5))
-    result = screen.score(obs, [table[i] for i in sample], sample)
-    kept = np.asarray(obs.line_status, dtype=bool) & (np.asarray(obs.time_next_maintenance) != 1)
-    compared = 0
-    for k, i in enumerate(sample):
-        sim_obs, _, done, info = obs.simulate(table[i])
-        if done or info["is_illegal"] or not np.isfinite(result.risk[k]):
-            continue
-        lost = kept & ~np.asarray(sim_obs.line_status, dtype=bool)
-        assert np.array_equal(result.tripped[k], lost), table[i]
-        compared += bool(lost.any())
-    assert compared >= 50  # rows where something trips, not only rows where nothing does
-
-
-def test_a_pair_screens_as_both_rows_played_together(track1):
-    e, table, screen = track1
-    obs = stepped(e, 0, [None])
-    firsts, seconds = [], []
-    for a in range(0, len(table), 37):
-        for b in range(3, len(table), 41):
-            if table.sub_ids[a] != table.sub_ids[b]:
-                firsts.append(a), seconds.append(b)
-    pairs = screen.score_pairs(obs, firsts, seconds)
-    together = screen.score(obs, [table[a] + table[b] for a, b in zip(firsts, seconds, strict=True)])
-    assert pairs.supported.sum() > 0.9 * len(firsts)
-    np.testing.assert_allclose(pairs.risk, together.risk, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(pairs.losses, together.losses, rtol=0, atol=1e-6)
-    with pytest.raises(ValueError, match="first and"):
-        screen.score_pairs(obs, [0, 1], [2])
-    with pytest.raises(ValueError, match="outside"):
-        screen.score_pairs(obs, [0], [len(table)])
