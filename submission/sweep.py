@@ -80,11 +80,12 @@ class Sweeper:
             protections: grid2op's (soft threshold, hard threshold, steps allowed above the soft one); None: none.
         """
         self._ls, self._protections = ls, protections
-        self._kinds, self._ids = np.empty(cls.dim_topo, dtype=object), np.zeros(cls.dim_topo, dtype=np.int64)
+        kinds, ids = np.empty(cls.dim_topo, dtype=object), np.zeros(cls.dim_topo, dtype=np.int64)
         for name in ("load", "gen", "line_or", "line_ex", "storage"):
             pos = np.asarray(getattr(cls, f"{name}_pos_topo_vect"), dtype=np.int64)
-            self._kinds[pos], self._ids[pos] = getattr(ls.ElementType, name), np.arange(pos.size)
-        self._elements = list(zip(self._kinds.tolist(), self._ids.tolist(), strict=True))  # per position, as Python
+            kinds[pos], ids[pos] = getattr(ls.ElementType, name), np.arange(pos.size)
+        #: per topo_vect position, (lightsim2grid element type, its id) as Python objects for TopoAction.add_element
+        self._elements = list(zip(kinds.tolist(), ids.tolist(), strict=True))
         self._ends = (np.asarray(cls.line_or_pos_topo_vect), np.asarray(cls.line_ex_pos_topo_vect))
 
     def topo_action(self, set_bus: np.ndarray, status: np.ndarray) -> Any:
