@@ -61,9 +61,9 @@ def test_without_lightsim2grid_the_agent_simulates_alone(monkeypatch, caplog):
             raise ImportError("no lightsim2grid here")
         return real_import(name, *args, **kwargs)
 
+    e = env(CASE14)  # first: the env's own LightSimBackend is imported before the import fails for the agent
     monkeypatch.setattr(builtins, "__import__", no_lightsim)
     monkeypatch.setattr(screen_module, "_warned", set())
-    e = env(CASE14)
     with caplog.at_level(logging.WARNING):
         agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 0.5})
     assert agent.screen is None and "lightsim2grid cannot be imported" in caplog.text
