@@ -120,12 +120,6 @@ SCHEMA: dict[str, Key] = {
         "guard: a line's limit min(guard_limit, this + how far the top-K topologies absorb its loss); each shift "
         "weighed by its own flows' attack odds, a ramp kept from the limits",
     ),
-    "after_attack_rho": Key(
-        None,
-        _number(0.0, 10.0, none=True),
-        "an attackable line out, its cooldown running (attacked or in maintenance): a quiet step at this max rho or "
-        "above gets generation shifts on top of do-nothing, played when they lower max rho by 0.005 or more",
-    ),
     "guard_rho": Key(0.9, _number(0.0, 10.0), "guard shifts keep the grid's own max rho below this"),
     "guard_gain": Key(0.001, _number(0.0, 10.0), "guard shifts lower the expected post-attack excess by at least this"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),

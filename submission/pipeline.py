@@ -42,7 +42,6 @@ class Settings:
     guard_rho: float
     guard_gain: float
     guard_remedy: float | None
-    after_attack_rho: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -55,7 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("after_attack_rho", float),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -82,8 +81,6 @@ GUARD_TOLERANCE = 1e-3
 #: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
 #: the line status changes
 REMEDY_STEPS = 12
-#: shifts after an attack (config ``after_attack_rho``) are played when they lower max rho by at least this
-AFTER_ATTACK_GAIN = 0.005
 
 
 def dispatching(obs: Any) -> bool:
@@ -166,8 +163,6 @@ class Pipeline:
             found = self._confirm_all(step, unwind, s.rho_threshold)
         if found is None and s.guard_limit is not None and not endangered:
             found = self._guard(step)
-        if found is None and s.after_attack_rho is not None and s.redispatch and not endangered:
-            found = self._after_attack(step)
         if found is None and float(np.nanmax(obs.rho)) < s.revert_rho:
             found = self._revert(step)
             if found is None and s.redispatch:
@@ -240,26 +235,6 @@ class Pipeline:
         if not fine[pick]:
             return None
         return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho)
-
-    def _after_attack(self, step: Step) -> SearchResult | None:
-        """Generation shifts on top of do-nothing while an attackable line is out and cannot come back yet
-        (:meth:`~submission.threat.Opponent.out`) and max rho is at ``after_attack_rho`` or above, below the
-        threshold: the same shift search as a step that needs action (:meth:`_shifts`), played when it lowers
-        do-nothing's risk by :data:`AFTER_ATTACK_GAIN` or more, else None. The grid without the line carries the
-        load's next rise on what is left; held dispatch is unwound below ``revert_rho`` as any other."""
-        obs, s = step.obs, self.settings
-        if self.watch is None or self.evaluate.exhausted or not self.watch.opponent.out(obs):
-            return None
-        if not float(np.nanmax(obs.rho)) >= s.after_attack_rho:
-            return None
-        value = step.do_nothing if step.do_nothing is not None else self.evaluate(obs, self.do_nothing)
-        if value is None or not math.isfinite(value):
-            return None
-        base = SearchResult(self.do_nothing, "after-attack", value, 0)
-        found = self._shifts(step, base, s.n_confirm, s.shift_confirm is not None)
-        if found is None or found.action is self.do_nothing or not found.risk <= value - AFTER_ATTACK_GAIN:
-            return None
-        return found
 
     def _limits(self, step: Step, lines: np.ndarray, losses: np.ndarray) -> np.ndarray | None:
         """Per attack line of ``lines``, the max rho after its loss above which the guard counts an excess:

@@ -59,12 +59,6 @@ class Opponent:
         total = float(weight.sum())
         return lines, (weight / total if total > 0 else np.zeros(lines.size))
 
-    def out(self, obs: Any) -> bool:
-        """Some attackable line is out and cannot be reconnected yet (its cooldown runs: the attack, or a
-        maintenance, is not over)."""
-        status = np.asarray(obs.line_status, dtype=bool)[self.lines]
-        return bool(np.any(~status & (np.asarray(obs.time_before_cooldown_line)[self.lines] > 0)))
-
     def row_odds(self, rho: np.ndarray, lines: np.ndarray) -> np.ndarray:
         """Per row of ``rho`` (rows x grid lines: a candidate's flows), the odds of each of ``lines`` (attackable
         and connected) as the opponent would draw them on those flows; a row without finite flows gets zeros."""

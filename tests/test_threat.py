@@ -8,7 +8,7 @@ import pytest
 from helpers import MODELS, env
 
 from submission.loader import load_agent
-from submission.pipeline import AFTER_ATTACK_GAIN, GUARD_BAND, REMEDY_STEPS
+from submission.pipeline import GUARD_BAND, REMEDY_STEPS
 from submission.policy import top_k
 from submission.redispatch import shifts as redispatch_shifts
 from submission.search import SearchResult
@@ -227,47 +227,3 @@ def test_guard_remedy_weighs_each_shift_by_the_odds_of_its_own_flows():
     assert np.allclose(excess[modelled], (np.clip(cont - 1.4, 0, None) * weights)[modelled].sum(axis=1))
     fixed = pipeline._contingency_excess(step, shifts, lines, odds)  # without odds_of: today's odds for every row
     assert np.allclose(fixed[3], odds)
-
-
-def attacked_quiet_step(**config):
-    """The track-1 agent on february's second step, an attack line switched off at the first (its cooldown runs
-    NB_TIMESTEP_COOLDOWN_LINE steps, as an attack's does): the first such line whose loss leaves the grid quiet."""
-    e = env(TRACK1)
-    agent = load_agent(
-        e.action_space, MODELS / TRACK1, {"guard_limit": None, **config}, parameters=e.parameters,
-        opponent=Opponent.from_env(e),
-    )  # fmt: skip
-    opponent = Opponent.from_env(e)
-    for line in opponent.lines:
-        obs = e.reset(seed=0, options={"time serie id": 1})
-        agent.reset(obs)
-        obs, _, done, _ = e.step(e.action_space({"set_line_status": [(int(line), -1)]}))
-        if not done and obs.rho.max() < 0.95:
-            agent.watch.update(obs)
-            return agent, obs, int(line)
-    raise AssertionError("no attack line leaves february's first steps quiet")
-
-
-def test_after_an_attack_a_quiet_step_shifts_generation_that_lowers_max_rho():
-    agent, obs, line = attacked_quiet_step(after_attack_rho=0.5)
-    assert agent.watch.opponent.out(obs) and obs.time_before_cooldown_line[line] > 0
-    step = agent.pipeline.begin(obs)
-    assert step.quiet
-    found = agent.pipeline._after_attack(step)
-    do_nothing = agent.evaluate(obs, agent.do_nothing)
-    assert found is not None and found.label.startswith("after-attack+shift:")
-    assert found.risk <= do_nothing - AFTER_ATTACK_GAIN
-    assert found.action.redispatch.any() and not found.action.get_topological_impact()[1].any()
-    assert agent._decide(obs)[1] == found.label  # the quiet step plays it
-
-
-def test_no_after_attack_shift_below_its_rho_or_with_every_attack_line_back():
-    agent, obs, line = attacked_quiet_step(after_attack_rho=2.0)
-    assert agent.pipeline._after_attack(agent.pipeline.begin(obs)) is None  # max rho below after_attack_rho
-    agent, obs, line = attacked_quiet_step(after_attack_rho=0.5)
-    back = obs.copy()
-    back.line_status[line], back.time_before_cooldown_line[line] = True, 0
-    assert not agent.watch.opponent.out(back)
-    assert agent.pipeline._after_attack(agent.pipeline.begin(back)) is None
-    agent, obs, _ = attacked_quiet_step()  # off by default
-    assert not agent._decide(obs)[1].startswith("after-attack")
