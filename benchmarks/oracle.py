@@ -165,6 +165,8 @@ def main(argv: list[str] | None = None) -> None:
     duration = int(getattr(env, "_opponent_attack_duration", 0) or 0)
     horizon = args.horizon or duration + AFTER_ATTACK
     horizon = min(horizon, int(env.max_episode_duration()) - start)
+    if horizon < 1:
+        raise SystemExit(f"--step {start}: the episode has no step left to search after it")
     obs = replay(env, agent, args.seed, scenario, start)
     began = time.perf_counter()
     survived, path, _ = search(agent, env, obs, horizon, args.beam, args.tables, args.shifts)
