@@ -70,8 +70,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def _scenario(value: str) -> int | str:
+def scenario_id(value: str) -> int | str:
     return int(value) if value.isdigit() else value
+
+
+def screening_agent(env_name: str, submission: str, seeds: list[int]):
+    """(env, agent) for replays: the seeds checked, the agent without its act time limit (decisions by work alone:
+    every replay of an episode plays it the same way), its screen required."""
+    try:
+        check_seeds(seeds)
+    except UserError as exc:
+        raise SystemExit(f"seeds: {exc}") from None
+    env = make_env(env_name)
+    agent = make_agent(env, submission)
+    agent.evaluate.budget.max_ms = None
+    if agent.screen is None:
+        raise SystemExit("the screen is off or lightsim2grid is unusable: nothing to screen with")
+    return env, agent
 
 
 def start(env, agent, seed: int, scenario: int | str):
@@ -200,7 +215,7 @@ def line_step(agent, env, obs, contingency: str | None, quiet_rho: float, firsts
 
 
 def one_episode(args: argparse.Namespace, env, agent) -> None:
-    obs = replay(env, agent, args.seed, _scenario(args.scenario), args.step)
+    obs = replay(env, agent, args.seed, scenario_id(args.scenario), args.step)
     over = np.flatnonzero(obs.rho > 1.0)
     print(f"step {args.step}: max rho {obs.rho.max():.3f}; over 1: " + ", ".join(
         f"{env.name_line[i]} {obs.rho[i]:.3f}" for i in over))  # fmt: skip
@@ -265,15 +280,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     lost = None if args.lost is None else lost_episodes(args.lost)
     seeds = [args.seed] if lost is None else [int(e["seed"]) for e in lost]
-    try:
-        check_seeds(seeds)
-    except UserError as exc:
-        raise SystemExit(f"seeds: {exc}") from None
-    env = make_env(args.env)
-    agent = make_agent(env, args.submission)
-    agent.evaluate.budget.max_ms = None  # decisions by work alone: every replay of an episode plays it the same way
-    if agent.screen is None:
-        raise SystemExit("the screen is off or lightsim2grid is unusable: nothing to screen with")
+    env, agent = screening_agent(args.env, args.submission, seeds)
     if args.contingency is not None and args.contingency not in set(env.name_line):
         raise SystemExit(f"--contingency {args.contingency}: no such line in {args.env}")
     if lost is None:

@@ -34,14 +34,11 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.attack_pairs import attacks, replay  # noqa: E402
-from evaluation.inputs import UserError, check_seeds  # noqa: E402
+from benchmarks.attack_pairs import attacks, replay, scenario_id, screening_agent  # noqa: E402
 from submission import redispatch  # noqa: E402
-from submission.loader import make_agent  # noqa: E402
 from submission.pipeline import next_dispatch  # noqa: E402
 from submission.rules import table_label, table_rows  # noqa: E402
 from submission.search import SearchResult  # noqa: E402
-from training.scenarios import make_env  # noqa: E402
 
 #: target dispatch is rounded to this (MW) when telling states apart
 DISPATCH_GRAIN = 5.0
@@ -146,16 +143,8 @@ def search(
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    try:
-        check_seeds([args.seed])
-    except UserError as exc:
-        raise SystemExit(f"seeds: {exc}") from None
-    env = make_env(args.env)
-    agent = make_agent(env, args.submission)
-    agent.evaluate.budget.max_ms = None  # decisions by work alone: every replay of an episode plays it the same way
-    if agent.screen is None:
-        raise SystemExit("the screen is off or lightsim2grid is unusable: nothing to rank candidates with")
-    scenario = int(args.scenario) if args.scenario.isdigit() else args.scenario
+    env, agent = screening_agent(args.env, args.submission, [args.seed])
+    scenario = scenario_id(args.scenario)
     end, found = attacks(env, agent, args.seed, scenario)
     start, line = args.step, "-"
     if start is None:
