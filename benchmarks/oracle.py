@@ -128,8 +128,9 @@ def search(
         grown.sort(key=lambda s: s.rank)
         kept, seen = [], set()
         for state in grown:
-            if len(kept) < beam and state.key() not in seen:
-                seen.add(state.key())
+            key = state.key() if len(kept) < beam else None
+            if key is not None and key not in seen:
+                seen.add(key)
                 kept.append(state)
             else:
                 state.env.close()
