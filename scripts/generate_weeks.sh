@@ -4,11 +4,17 @@
 # re-running resumes (weeks already written are kept) and writes the same bytes for the same seeds.
 #   training:   generator seed 10000, 50 consecutive weeks from Monday 2012-01-02 (to 2012-12-16)
 #   validation: generator seed 20000, 20 weeks spread over the year, one every 18 days from Thursday 2012-01-05
-# Usage: bash scripts/generate_weeks.sh [train|validation|all] [GRID ...]   (default: all, every grid)
+#   validation2: generator seed 21000, 30 more, one every 12 days from Monday 2012-01-09 (track 2, where the env
+#               seed does not change an episode: 20 + 30 weeks per mix make 100 validation episodes); not in 'all'
+# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
+case "$what" in
+  train | validation | validation2 | all) ;;
+  *) echo "generate_weeks.sh: unknown set '$what' (train, validation, validation2 or all)" >&2; exit 2 ;;
+esac
 shift || true
 grids=("$@")
 [ ${#grids[@]} -gt 0 ] || grids=(l2rpn_neurips_2020_track2/x1 l2rpn_neurips_2020_track2/x2.5 l2rpn_neurips_2020_track1)
@@ -22,6 +28,12 @@ for grid in "${grids[@]}"; do
   if [ "$what" = validation ] || [ "$what" = all ]; then
     "$python" -m training.generate --env "$grid" --seed 20000 --start 2012-01-05 --weeks 20 --every 18 \
       --out "$(folder "$grid" validation)"
+  fi
+done
+for grid in "${grids[@]}"; do
+  if [ "$what" = validation2 ]; then
+    "$python" -m training.generate --env "$grid" --seed 21000 --start 2012-01-09 --weeks 30 --every 12 \
+      --out "$(folder "$grid" validation2)"
   fi
 done
 for grid in "${grids[@]}"; do
