@@ -62,9 +62,8 @@ class Settings:
 class Step:
     """One observation as the stages see it: the outages maintenance brings soon, the next step's dispatch (while one
     runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
-    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), how
-    far each generator's schedule moved since the last step (None on an episode's first) and do-nothing's screened
-    risk (NaN: the scorer cannot model it)."""
+    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), and how
+    far each generator's schedule moved since the last step (None on an episode's first)."""
 
     obs: Any
     due: list[tuple[int, ...]]
@@ -73,12 +72,8 @@ class Step:
     losses: float
     quiet: bool
     schedule_move: np.ndarray | None
-    risk: float
 
 
-#: at or above the revert threshold, a loss-lowering revert's simulated max rho may exceed do-nothing's screened one by
-#: this
-LOSS_TOLERANCE = 1e-3
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
@@ -152,16 +147,14 @@ class Pipeline:
         schedule = np.asarray(obs.gen_p, dtype=np.float64) - np.asarray(obs.actual_dispatch, dtype=np.float64)
         last, self.schedule = self.schedule, schedule
         move = None if last is None or last.shape != schedule.shape else schedule - last
-        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move, value)
+        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move)
 
     # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
     def quiet_step(self, step: Step) -> SearchResult | None:
         """Reconnect the best line, else unwind a dispatch the schedule is taking to a generator's limit
         (:func:`~submission.redispatch.endangered`; the guard shifts nothing meanwhile), else the guard, else
         (loadings low) the best revert, else unwind redispatch, else (with ``loss_topology_gain``) a topology that
-        lowers the losses: each played only below the threshold (the revert threshold for the last three). At or
-        above the revert threshold, with ``loss_topology_gain``, a revert that lowers the losses without raising max
-        rho (:meth:`_loaded_revert`)."""
+        lowers the losses: each played only below the threshold (the revert threshold for the last three)."""
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
         unwind = [Candidate(*u) for u in redispatch.unwind(obs, self.space)] if s.redispatch else []
@@ -176,8 +169,6 @@ class Pipeline:
                 found = self._confirm_all(step, unwind, s.revert_rho)
             if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
                 found = self._lower_losses(step)
-        elif found is None and s.loss_topology_gain is not None and np.isfinite(step.losses + step.risk):
-            found = self._loaded_revert(step)
         return found
 
     def _guard(self, step: Step) -> SearchResult | None:
@@ -349,21 +340,6 @@ class Pipeline:
 
         table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
         return self._confirm(step, table, s.revert_rho, keep=keep).best
-
-    def _loaded_revert(self, step: Step) -> SearchResult | None:
-        """A quiet step at or above the revert threshold: the revert whose screened losses are below do-nothing's
-        by ``loss_topology_gain`` MW or more and whose screened max rho is no higher than do-nothing's (simulated:
-        below it plus :data:`LOSS_TOLERANCE`); the ``confirm`` lowest-loss of them confirmed. A topology the agent
-        played in a crisis is walked back once that costs no loading and saves losses, which the score pays for."""
-        s, limit, ceiling = self.settings, step.losses - self.settings.loss_topology_gain, step.risk
-
-        def keep(scored: Scored) -> np.ndarray:
-            value, losses = scored.risk, scored.losses
-            ok = np.flatnonzero(np.isfinite(value) & (value <= ceiling) & np.isfinite(losses) & (losses <= limit))
-            return ok[np.argsort(losses[ok], kind="stable")][: s.n_confirm]
-
-        reverts = [Candidate(label, action) for label, action in rules.reverts(step.obs, self.space)]
-        return self._confirm(step, reverts, ceiling + LOSS_TOLERANCE, keep=keep).best
 
     # -- a step that needs action: the action set, the rest of the table, generation shifts -------------------------
     def risk_step(self, step: Step) -> SearchResult | None:

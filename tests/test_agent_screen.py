@@ -147,41 +147,6 @@ def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet
     )  # among the lowest-loss rows confirmed
 
 
-def test_above_the_revert_threshold_a_revert_is_played_when_it_lowers_the_losses_and_not_max_rho():
-    e = env(CASE14)
-    loaded = {"screen": True, "rho_threshold": 5.0, "revert_rho": 0.0}  # every quiet step above the revert threshold
-    agents = {g: load_agent(e.action_space, MODELS / CASE14, {**loaded, "loss_topology_gain": g}) for g in
-              (None, 0.0, 1e5)}  # fmt: skip
-    table, played, refused = agents[None].table, 0, 0
-    for i in range(12):  # a table topology, four steps of its cooldown, then one quiet step above the threshold
-        e.set_id(0)
-        obs = e.reset(seed=10004)
-        obs, _, done, info = e.step(table[i])
-        for _ in range(4):
-            if done:
-                break
-            obs, _, done, _ = e.step(e.action_space({}))
-        options = [] if done or info["is_illegal"] else reverts(obs, e.action_space)
-        if not options:
-            continue
-        screened = agents[0.0].screen.score(obs, [e.action_space({})] + [action for _, action in options])
-        risk, losses = screened.risk, screened.losses
-        better = (losses[1:] < losses[0]) & (risk[1:] <= risk[0])  # lower losses, max rho no higher
-        labels = {}
-        for gain, agent in agents.items():
-            agent.reset(obs)
-            agent.act(obs, 0.0, False)
-            labels[gain] = agent.step_records[-1]["label"]
-        assert labels[None] == labels[1e5] == "do-nothing"  # off, or a gain no revert reaches
-        if better.any():
-            assert labels[0.0] in {label for (label, _), ok in zip(options, better, strict=True) if ok}
-            played += 1
-        else:
-            assert labels[0.0] == "do-nothing"
-            refused += int(np.any(losses[1:] < losses[0]))  # it lowered the losses, and raised max rho
-    assert played > 0 and refused > 0  # both cases happen on these states
-
-
 def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
     e = env(CASE14)
     quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
