@@ -37,6 +37,7 @@ if str(ROOT) not in sys.path:
 from benchmarks.attack_pairs import attacks, replay, scenario_id, screening_agent  # noqa: E402
 from submission import redispatch  # noqa: E402
 from submission.pipeline import next_dispatch  # noqa: E402
+from submission.policy import top_k  # noqa: E402
 from submission.rules import table_label, table_rows  # noqa: E402
 from submission.search import SearchResult  # noqa: E402
 
@@ -86,6 +87,12 @@ def rank(obs: Any) -> tuple[float, float]:
     return float(over.sum()), float(rho.max())
 
 
+def lowest(risk: Any, n: int) -> np.ndarray:
+    """Indices of the ``n`` lowest screened risks, best first (unmodelled rows last, ties in row order)."""
+    risk = np.asarray(risk, dtype=np.float64)
+    return top_k(-np.where(np.isfinite(risk), risk, np.inf), n)
+
+
 def children(agent: Any, env: Any, obs: Any, tables: int, shifts: int) -> list[tuple[str, Any]]:
     """Do-nothing, the agent's choice, the best table rows and the best single shifts on do-nothing at ``obs``."""
     do_nothing = env.action_space({})
@@ -94,17 +101,14 @@ def children(agent: Any, env: Any, obs: Any, tables: int, shifts: int) -> list[t
     found.append((f"agent:{agent.step_records[-1]['label']}", action))
     rows = list(table_rows(obs, agent.table, np.arange(len(agent.table)), env.action_space))
     if rows and tables:
-        risk = np.asarray(agent.screen.score(obs, [a for _, a in rows]).risk, dtype=np.float64)
-        best = np.argsort(np.where(np.isfinite(risk), risk, np.inf), kind="stable")[:tables]
+        best = lowest(agent.screen.score(obs, [a for _, a in rows]).risk, tables)
         found += [(table_label(rows[i][0]), rows[i][1]) for i in best]
     moves = list(redispatch.shifts(obs, env.action_space, SearchResult(do_nothing, "do-nothing", np.inf, 0)))
     if moves and shifts:
         scored = agent.screen.score(
             obs, [a for _, a, _ in moves], next_dispatch=next_dispatch(obs, do_nothing), approximate_redispatch=True
         )
-        risk = np.asarray(scored.risk, dtype=np.float64)
-        best = np.argsort(np.where(np.isfinite(risk), risk, np.inf), kind="stable")[:shifts]
-        found += [(moves[i][0], moves[i][1]) for i in best]
+        found += [(moves[i][0], moves[i][1]) for i in lowest(scored.risk, shifts)]
     return found
 
 

@@ -29,8 +29,6 @@ for grid in "${grids[@]}"; do
     "$python" -m training.generate --env "$grid" --seed 20000 --start 2012-01-05 --weeks 20 --every 18 \
       --out "$(folder "$grid" validation)"
   fi
-done
-for grid in "${grids[@]}"; do
   if [ "$what" = validation2 ]; then
     "$python" -m training.generate --env "$grid" --seed 21000 --start 2012-01-09 --weeks 30 --every 12 \
       --out "$(folder "$grid" validation2)"

@@ -4,18 +4,14 @@ import numpy as np
 import pytest
 from helpers import SUBMISSION
 
-from benchmarks.attack_pairs import replay
-from benchmarks.oracle import main, rank, search
-from submission.loader import make_agent
-from training.scenarios import make_env
+from benchmarks.attack_pairs import replay, screening_agent
+from benchmarks.oracle import lowest, main, rank, search
 
 TRACK1 = "l2rpn_neurips_2020_track1"
 
 
 def test_the_beams_path_replays_to_the_same_state_in_the_environment():
-    e = make_env(TRACK1)
-    agent = make_agent(e, SUBMISSION)
-    agent.evaluate.budget.max_ms = None
+    e, agent = screening_agent(TRACK1, SUBMISSION, [7])
     obs = replay(e, agent, 7, 1, 18)  # february seed 7: the corridor attack of step 18 (docs/results.md)
     before = obs.rho.copy()
     survived, path, best = search(agent, e, obs, 3, 2, 2, 1)
@@ -26,6 +22,10 @@ def test_the_beams_path_replays_to_the_same_state_in_the_environment():
         obs, _, done, _ = e.step(action)
         assert not done
     assert rank(obs) == pytest.approx(best)
+
+
+def test_lowest_puts_unmodelled_rows_last_and_keeps_row_order_on_ties():
+    assert lowest([0.9, np.nan, 0.5, 0.9, np.inf], 4).tolist() == [2, 0, 3, 1]
 
 
 def test_main_reports_the_attack_and_the_verdict(capsys):
