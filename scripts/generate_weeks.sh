@@ -6,14 +6,16 @@
 #   validation: generator seed 20000, 20 weeks spread over the year, one every 18 days from Thursday 2012-01-05
 #   validation2: generator seed 21000, 30 more, one every 12 days from Monday 2012-01-09 (track 2, where the env
 #               seed does not change an episode: 20 + 30 weeks per mix make 100 validation episodes); not in 'all'
-# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|all] [GRID ...]   (default: all, every grid)
+#   validation3: generator seed 22000, 50 more, one every 7 days from Wednesday 2012-01-04 (fresh weeks to confirm a
+#               choice made on the first two sets: 2 x 50 track-2 episodes); not in 'all'
+# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
 case "$what" in
-  train | validation | validation2 | all) ;;
-  *) echo "generate_weeks.sh: unknown set '$what' (train, validation, validation2 or all)" >&2; exit 2 ;;
+  train | validation | validation2 | validation3 | all) ;;
+  *) echo "generate_weeks.sh: unknown set '$what' (train, validation, validation2, validation3 or all)" >&2; exit 2 ;;
 esac
 shift || true
 grids=("$@")
@@ -32,6 +34,10 @@ for grid in "${grids[@]}"; do
   if [ "$what" = validation2 ]; then
     "$python" -m training.generate --env "$grid" --seed 21000 --start 2012-01-09 --weeks 30 --every 12 \
       --out "$(folder "$grid" validation2)"
+  fi
+  if [ "$what" = validation3 ]; then
+    "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-01-04 --weeks 50 --every 7 \
+      --out "$(folder "$grid" validation3)"
   fi
 done
 for grid in "${grids[@]}"; do
