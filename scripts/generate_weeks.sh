@@ -6,8 +6,10 @@
 #   validation: generator seed 20000, 20 weeks spread over the year, one every 18 days from Thursday 2012-01-05
 #   validation2: generator seed 21000, 30 more, one every 12 days from Monday 2012-01-09 (track 2, where the env
 #               seed does not change an episode: 20 + 30 weeks per mix make 100 validation episodes); not in 'all'
-#   validation3: generator seed 22000, 50 more, one every 7 days from Wednesday 2012-01-04 (fresh weeks to confirm a
-#               choice made on the first two sets: 2 x 50 track-2 episodes); not in 'all'
+#   validation3: generator seed 22000, 50 more, one every 7 days from Wednesday 2012-01-04 but 2012-02-29 (fresh
+#               weeks to confirm a choice made on the first two sets: 2 x 50 track-2 episodes); not in 'all'.
+#               chronix2grid's February dispatch fails on a week starting on 2012-02-29 (6 draws, both track-2
+#               mixes), so the weeks after it start one week later, from 2012-03-07
 # Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -36,7 +38,9 @@ for grid in "${grids[@]}"; do
       --out "$(folder "$grid" validation2)"
   fi
   if [ "$what" = validation3 ]; then
-    "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-01-04 --weeks 50 --every 7 \
+    "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-01-04 --weeks 8 --every 7 \
+      --out "$(folder "$grid" validation3)"
+    "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-03-07 --weeks 42 --every 7 \
       --out "$(folder "$grid" validation3)"
   fi
 done
