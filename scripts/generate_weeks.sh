@@ -10,14 +10,16 @@
 #               weeks to confirm a choice made on the first two sets: 2 x 50 track-2 episodes); not in 'all'.
 #               chronix2grid's February dispatch fails on a week starting on 2012-02-29 (6 draws, both track-2
 #               mixes), so the weeks after it start one week later, from 2012-03-07
-# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|all] [GRID ...]   (default: all, every grid)
+#   validation4: generator seed 23000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14): fresh weeks for
+#               the next track-2 choice, once validation3 has been used; not in 'all'
+# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
 case "$what" in
-  train | validation | validation2 | validation3 | all) ;;
-  *) echo "generate_weeks.sh: unknown set '$what' (train, validation, validation2, validation3 or all)" >&2; exit 2 ;;
+  train | validation | validation2 | validation3 | validation4 | all) ;;
+  *) echo "generate_weeks.sh: unknown set '$what' (train, validation, validation2, validation3, validation4 or all)" >&2; exit 2 ;;
 esac
 shift || true
 grids=("$@")
@@ -42,6 +44,10 @@ for grid in "${grids[@]}"; do
       --out "$(folder "$grid" validation3)"
     "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-03-07 --weeks 42 --every 7 \
       --out "$(folder "$grid" validation3)"
+  fi
+  if [ "$what" = validation4 ]; then
+    "$python" -m training.generate --env "$grid" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 \
+      --out "$(folder "$grid" validation4)"
   fi
 done
 for grid in "${grids[@]}"; do
