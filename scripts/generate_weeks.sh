@@ -30,29 +30,34 @@ folder() {  # data/weeks/<grid with / as _>_<set>
   echo "data/weeks/${1//\//_}_$2"
 }
 
-for grid in "${grids[@]}"; do
-  if [ "$what" = validation ] || [ "$what" = all ]; then
-    "$python" -m training.generate --env "$grid" --seed 20000 --start 2012-01-05 --weeks 20 --every 18 \
-      --out "$(folder "$grid" validation)"
-  fi
-  if [ "$what" = validation2 ]; then
-    "$python" -m training.generate --env "$grid" --seed 21000 --start 2012-01-09 --weeks 30 --every 12 \
-      --out "$(folder "$grid" validation2)"
-  fi
-  if [ "$what" = validation3 ]; then
-    "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-01-04 --weeks 8 --every 7 \
-      --out "$(folder "$grid" validation3)"
-    "$python" -m training.generate --env "$grid" --seed 22000 --start 2012-03-07 --weeks 42 --every 7 \
-      --out "$(folder "$grid" validation3)"
-  fi
-  if [ "$what" = validation4 ]; then
-    "$python" -m training.generate --env "$grid" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 \
-      --out "$(folder "$grid" validation4)"
-  fi
+generate() {  # generate GRID SET FLAG...: one training.generate run into the set's folder
+  local grid=$1 set=$2
+  shift 2
+  "$python" -m training.generate --env "$grid" "$@" --out "$(folder "$grid" "$set")"
+}
+
+make_set() {  # make_set GRID SET: the set's weeks, as the header lists them
+  case "$2" in
+    train) generate "$1" "$2" --seed 10000 --start 2012-01-02 --weeks 50 ;;
+    validation) generate "$1" "$2" --seed 20000 --start 2012-01-05 --weeks 20 --every 18 ;;
+    validation2) generate "$1" "$2" --seed 21000 --start 2012-01-09 --weeks 30 --every 12 ;;
+    validation3)
+      generate "$1" "$2" --seed 22000 --start 2012-01-04 --weeks 8 --every 7
+      generate "$1" "$2" --seed 22000 --start 2012-03-07 --weeks 42 --every 7
+      ;;
+    validation4) generate "$1" "$2" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 ;;
+  esac
+}
+
+for grid in "${grids[@]}"; do  # every grid's validation weeks first, then the training weeks
+  case "$what" in
+    all) make_set "$grid" validation ;;
+    train) ;;
+    *) make_set "$grid" "$what" ;;
+  esac
 done
 for grid in "${grids[@]}"; do
   if [ "$what" = train ] || [ "$what" = all ]; then
-    "$python" -m training.generate --env "$grid" --seed 10000 --start 2012-01-02 --weeks 50 \
-      --out "$(folder "$grid" train)"
+    make_set "$grid" train
   fi
 done
