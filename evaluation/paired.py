@@ -3,7 +3,9 @@ mean and standard error, and the verdict (a difference under two standard errors
 
     python -m evaluation.paired --a runs/a/*.json --b runs/b/*.json     # evaluate.py --json reports, any chunks
 
-Episodes are matched by (mix, scenario, seed); only those both sides played count.
+Episodes are matched by (mix, scenario, seed); only those both sides played count. Week folders have no mix: two
+weeks of the same name and seed from two folders (the two track-2 mixes) are refused, compare them one folder at a
+time.
 """
 
 from __future__ import annotations
@@ -18,11 +20,21 @@ import numpy as np
 
 
 def episodes(paths: list[Path]) -> dict[tuple, dict]:
-    """(mix, scenario, seed) -> the episode, from ``evaluate.py --json`` reports (each episode names its mix)."""
+    """(mix, scenario, seed) -> the episode, from ``evaluate.py --json`` reports (each episode names its mix).
+
+    Raises ValueError when two reports hold the same key with different scores: two episodes would be paired as one
+    (week folders of both track-2 mixes name their weeks alike and have no mix)."""
     found: dict[tuple, dict] = {}
+    where: dict[tuple, Path] = {}
     for path in paths:
         for e in json.loads(Path(path).read_text(encoding="utf-8"))["episodes"]:
-            found[(e.get("mix"), e["scenario"], int(e["seed"]))] = e
+            key = (e.get("mix"), e["scenario"], int(e["seed"]))
+            if key in found and found[key]["score"] != e["score"]:
+                raise ValueError(
+                    f"{path} and {where[key]} both hold episode {key} with different scores (two env folders with "
+                    "the same week names, such as both track-2 mixes?): compare one folder at a time"
+                )
+            found[key], where[key] = e, Path(path)
     return found
 
 

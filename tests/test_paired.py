@@ -30,3 +30,11 @@ def test_the_command_line_reports_and_refuses_disjoint_sets(tmp_path, capsys):
     assert "2 paired episodes" in capsys.readouterr().out and json.loads((tmp_path / "out.json").read_text())
     (tmp_path / "c.json").write_text(json.dumps({"episodes": [{"scenario": "t", "seed": 1, "score": 0.0}]}))
     assert main(["--a", str(a), "--b", str(tmp_path / "c.json")]) == 2
+
+
+def test_two_episodes_under_one_key_are_refused_not_paired_as_one(tmp_path, capsys):
+    x1, x25 = report(tmp_path / "x1.json", [60.0, 61.0]), report(tmp_path / "x25.json", [70.0, 61.0])
+    with pytest.raises(ValueError, match="x25.json and .*x1.json both hold episode"):
+        episodes([x1, x25])  # week folders of both mixes: the same week names and seeds, no mix
+    assert len(episodes([x1, report(tmp_path / "again.json", [60.0, 61.0])])) == 2  # a report given twice is fine
+    assert main(["--a", str(x1), str(x25), "--b", str(x1)]) == 2 and "compare one folder" in capsys.readouterr().err
