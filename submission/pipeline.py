@@ -10,7 +10,6 @@ through the same stages. Data goes one way: no stage calls back into an earlier 
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -63,10 +62,8 @@ class Settings:
 class Step:
     """One observation as the stages see it: the outages maintenance brings soon, the next step's dispatch (while one
     runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
-    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), how
-    far each generator's schedule moved since the last step (None on an episode's first), do-nothing's screened
-    risk (NaN: the scorer cannot model it) and whether the grid's max rho is no higher than :data:`TREND_STEPS`
-    steps before (False when the agent did not see that step)."""
+    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), and how
+    far each generator's schedule moved since the last step (None on an episode's first)."""
 
     obs: Any
     due: list[tuple[int, ...]]
@@ -75,15 +72,8 @@ class Step:
     losses: float
     quiet: bool
     schedule_move: np.ndarray | None
-    risk: float
-    easing: bool
 
 
-#: a loaded quiet step's loss-lowering move waits for the grid's max rho to be no higher than this many steps (an
-#: hour) before: a topology played for a rising load is kept while the load still rises
-TREND_STEPS = 12
-#: above the revert threshold, a loss-lowering move's simulated max rho may exceed do-nothing's screened one by this
-LOSS_TOLERANCE = 1e-3
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
@@ -129,7 +119,6 @@ class Pipeline:
     def reset(self) -> None:
         """Start of an episode: forget the last step's generator schedule."""
         self.n_screened, self.schedule = 0, None
-        self.max_rho: deque[tuple[int, float]] = deque(maxlen=TREND_STEPS + 1)
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
@@ -158,19 +147,14 @@ class Pipeline:
         schedule = np.asarray(obs.gen_p, dtype=np.float64) - np.asarray(obs.actual_dispatch, dtype=np.float64)
         last, self.schedule = self.schedule, schedule
         move = None if last is None or last.shape != schedule.shape else schedule - last
-        now, top = int(obs.current_step), float(rho.max(initial=0.0))
-        self.max_rho.append((now, top))
-        easing = any(t == now - TREND_STEPS and top <= before for t, before in self.max_rho)
-        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move, value, easing)
+        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move)
 
     # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
     def quiet_step(self, step: Step) -> SearchResult | None:
         """Reconnect the best line, else unwind a dispatch the schedule is taking to a generator's limit
         (:func:`~submission.redispatch.endangered`; the guard shifts nothing meanwhile), else the guard, else
         (loadings low) the best revert, else unwind redispatch, else (with ``loss_topology_gain``) a topology that
-        lowers the losses: each played only below the threshold (the revert threshold for the last three). At or
-        above the revert threshold, with ``loss_topology_gain``, a revert or top-K topology that lowers the losses
-        without raising max rho (on a week do-nothing plays to the end, the score is set by the losses)."""
+        lowers the losses: each played only below the threshold (the revert threshold for the last three)."""
         obs, s = step.obs, self.settings
         found = self._confirm_all(step, self._reconnections(obs), s.rho_threshold)
         unwind = [Candidate(*u) for u in redispatch.unwind(obs, self.space)] if s.redispatch else []
@@ -185,9 +169,6 @@ class Pipeline:
                 found = self._confirm_all(step, unwind, s.revert_rho)
             if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
                 found = self._lower_losses(step)
-        elif found is None and s.loss_topology_gain is not None and step.easing:
-            if np.isfinite(step.losses + step.risk):
-                found = self._lower_losses(step, ceiling=step.risk)
         return found
 
     def _guard(self, step: Step) -> SearchResult | None:
@@ -346,27 +327,19 @@ class Pipeline:
 
         return self._confirm_all(step, reverts, self.settings.revert_rho, keep)
 
-    def _lower_losses(self, step: Step, ceiling: float | None = None) -> SearchResult | None:
+    def _lower_losses(self, step: Step) -> SearchResult | None:
         """Among the policy's top-K, the table topologies whose screened losses are below do-nothing's by
         ``loss_topology_gain`` MW or more and whose screened risk stays below the revert threshold; the ``confirm``
-        lowest-loss of them confirmed, the best played below the revert threshold (the score pays for losses).
-        With a ``ceiling`` (a quiet step at or above the revert threshold: do-nothing's screened risk), the reverts
-        compete too, and a move must not raise max rho: screened at most the ceiling, simulated below it plus
-        :data:`LOSS_TOLERANCE`."""
+        lowest-loss of them confirmed, the best played below the revert threshold (the score pays for losses)."""
         s, limit = self.settings, step.losses - self.settings.loss_topology_gain
-        below = s.revert_rho if ceiling is None else ceiling + LOSS_TOLERANCE
 
         def keep(scored: Scored) -> np.ndarray:
             value, losses = scored.risk, scored.losses
-            ok = np.isfinite(value) & np.isfinite(losses) & (losses <= limit)
-            ok = np.flatnonzero(ok & ((value < s.revert_rho) if ceiling is None else (value <= ceiling)))
+            ok = np.flatnonzero(np.isfinite(value) & (value < s.revert_rho) & np.isfinite(losses) & (losses <= limit))
             return ok[np.argsort(losses[ok], kind="stable")][: s.n_confirm]
 
-        candidates = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
-        if ceiling is not None:
-            reverts = [Candidate(label, action) for label, action in rules.reverts(step.obs, self.space)]
-            candidates = reverts + candidates
-        return self._confirm(step, candidates, below, keep=keep).best
+        table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
+        return self._confirm(step, table, s.revert_rho, keep=keep).best
 
     # -- a step that needs action: the action set, the rest of the table, generation shifts -------------------------
     def risk_step(self, step: Step) -> SearchResult | None:

@@ -147,39 +147,6 @@ def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet
     )  # among the lowest-loss rows confirmed
 
 
-def test_loss_topology_gain_on_a_loaded_quiet_step_lowers_the_losses_once_max_rho_eases():
-    e = env(CASE14)
-    e.set_id(0)
-    history = [e.reset(seed=10004)]
-    for _ in range(60):  # do-nothing's trajectory: max rho 0.80 at step 1, 0.67 at step 60
-        history.append(e.step(e.action_space({}))[0])
-    rho = [float(o.rho.max()) for o in history]
-    loaded = {"screen": True, "rho_threshold": 5.0, "revert_rho": 0.5}
-    assert rho[59] > rho[47] and rho[60] <= rho[48] and min(rho[59], rho[60]) >= 0.5  # quiet, above revert_rho
-
-    def label(gain, steps):
-        agent = load_agent(e.action_space, MODELS / CASE14, {**loaded, "loss_topology_gain": gain})
-        agent.reset(history[steps[0]])
-        for t in steps:
-            agent.act(history[t], 0.0, False)
-        return agent, agent.step_records[-1]["label"]
-
-    easing = range(48, 61)  # the agent saw step 48, an hour before step 60
-    assert label(None, easing)[1] == label(1e5, easing)[1] == "do-nothing"  # off, or a gain no move reaches
-    assert label(0.0, [60])[1] == "do-nothing"  # an hour of history is needed first
-    assert label(0.0, range(47, 60))[1] == "do-nothing"  # max rho rose over the hour: the topology is kept
-    agent, played = label(0.0, easing)
-    obs = history[60]
-    found = list(table_candidates(obs, agent.table, np.arange(len(agent.table)), e.action_space))
-    scored = agent.screen.score(obs, [e.action_space({})] + [action for _, action in found])
-    risk, losses = np.where(np.isfinite(scored.risk), scored.risk, np.inf), scored.losses
-    lower = np.flatnonzero(losses[1:] < losses[0]) + 1
-    assert np.any(risk[lower] > risk[0]) and np.any(risk[lower] <= risk[0])  # the max rho ceiling decides here
-    assert played.startswith("table:")
-    chosen = 1 + [name for name, _ in found].index(played)
-    assert losses[chosen] < losses[0] and risk[chosen] <= risk[0]
-
-
 def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
     e = env(CASE14)
     quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
