@@ -19,20 +19,25 @@ from pathlib import Path
 import numpy as np
 
 
+def _outcome(episode: dict) -> tuple:
+    return episode["score"], episode.get("steps"), episode.get("do_nothing_steps")
+
+
 def episodes(paths: list[Path]) -> dict[tuple, dict]:
     """(mix, scenario, seed) -> the episode, from ``evaluate.py --json`` reports (each episode names its mix).
 
-    Raises ValueError when two reports hold the same key with different scores: two episodes would be paired as one
-    (week folders of both track-2 mixes name their weeks alike and have no mix)."""
+    Raises ValueError when two reports hold the same key with a different outcome (score, steps, do-nothing's
+    steps): two episodes would be paired as one (week folders of both track-2 mixes name their weeks alike and have
+    no mix)."""
     found: dict[tuple, dict] = {}
     where: dict[tuple, Path] = {}
     for path in paths:
         for e in json.loads(Path(path).read_text(encoding="utf-8"))["episodes"]:
             key = (e.get("mix"), e["scenario"], int(e["seed"]))
-            if key in found and found[key]["score"] != e["score"]:
+            if key in found and _outcome(found[key]) != _outcome(e):
                 raise ValueError(
-                    f"{path} and {where[key]} both hold episode {key} with different scores (two env folders with "
-                    "the same week names, such as both track-2 mixes?): compare one folder at a time"
+                    f"{path} and {where[key]} both hold episode {key} with different outcomes (two env folders "
+                    "with the same week names, such as both track-2 mixes?): compare one folder at a time"
                 )
             found[key], where[key] = e, Path(path)
     return found

@@ -33,7 +33,7 @@ def test_the_command_line_reports_and_refuses_disjoint_sets(tmp_path, capsys):
 
 
 def test_two_episodes_under_one_key_are_refused_not_paired_as_one(tmp_path, capsys):
-    x1, x25 = report(tmp_path / "x1.json", [60.0, 61.0]), report(tmp_path / "x25.json", [70.0, 61.0])
+    x1, x25 = report(tmp_path / "x1.json", [60.0, 61.0]), report(tmp_path / "x25.json", [60.0, 61.0], steps=[10, 9])
     with pytest.raises(ValueError, match="x25.json and .*x1.json both hold episode"):
         episodes([x1, x25])  # week folders of both mixes: the same week names and seeds, no mix
     assert len(episodes([x1, report(tmp_path / "again.json", [60.0, 61.0])])) == 2  # a report given twice is fine
