@@ -17,10 +17,12 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
-case "$what" in
-  train | validation | validation2 | validation3 | validation4 | all) ;;
-  *) echo "generate_weeks.sh: unknown set '$what' (train, validation, validation2, validation3, validation4 or all)" >&2; exit 2 ;;
-esac
+sets=(train validation validation2 validation3 validation4 all)  # make_set's sets, and all
+known=0
+for set in "${sets[@]}"; do [ "$what" = "$set" ] && known=1; done
+if [ $known = 0 ]; then
+  echo "generate_weeks.sh: unknown set '$what' (one of: ${sets[*]})" >&2; exit 2
+fi
 shift || true
 grids=("$@")
 [ ${#grids[@]} -gt 0 ] || grids=(l2rpn_neurips_2020_track2/x1 l2rpn_neurips_2020_track2/x2.5 l2rpn_neurips_2020_track1)
