@@ -12,12 +12,14 @@
 #               mixes), so the weeks after it start one week later, from 2012-03-07
 #   validation4: generator seed 23000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14): fresh weeks for
 #               the next track-2 choice, once validation3 has been used; not in 'all'
-# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|all] [GRID ...]   (default: all, every grid)
+#   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15): fresh weeks for
+#               the next track-2 choice, once validation4 has been used; not in 'all'
+# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
-sets=(train validation validation2 validation3 validation4 all)  # make_set's sets, and all
+sets=(train validation validation2 validation3 validation4 validation5 all)  # make_set's sets, and all
 known=0
 for set in "${sets[@]}"; do [ "$what" = "$set" ] && known=1; done
 if [ $known = 0 ]; then
@@ -48,6 +50,7 @@ make_set() {  # make_set GRID SET: the set's weeks, as the header lists them
       generate "$1" "$2" --seed 22000 --start 2012-03-07 --weeks 42 --every 7
       ;;
     validation4) generate "$1" "$2" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 ;;
+    validation5) generate "$1" "$2" --seed 24000 --start 2012-01-07 --weeks 50 --every 7 ;;
   esac
 }
 
