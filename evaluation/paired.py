@@ -60,8 +60,8 @@ def compare(a: dict[tuple, dict], b: dict[tuple, dict]) -> dict:
         "standard_error": se,
         "verdict": verdict,
         "shorter_than_do_nothing": shorter,
-        "moved": [
-            (k[2], round(a[k]["score"], 2), round(b[k]["score"], 2))
+        "moved": [  # (scenario, seed, a's score, b's): a week folder's scenario is the week
+            (k[1], k[2], round(a[k]["score"], 2), round(b[k]["score"], 2))
             for k, d in zip(keys, diff, strict=True)
             if abs(d) > 0.1
         ],  # fmt: skip
@@ -85,8 +85,8 @@ def main(argv: list[str] | None = None) -> int:
         f"b - a = {result['mean_difference']:+.2f} ± {result['standard_error']:.2f} (SE): {result['verdict']}; "
         f"shorter than do-nothing: a {shorter['a']}, b {shorter['b']}"
     )
-    for seed, score_a, score_b in result["moved"]:
-        print(f"  seed {seed}: {score_a} -> {score_b}")
+    for scenario, seed, score_a, score_b in result["moved"]:
+        print(f"  {scenario} seed {seed}: {score_a} -> {score_b}")
     if ns.json:
         ns.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     return 0

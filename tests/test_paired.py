@@ -27,7 +27,10 @@ def test_paired_difference_and_standard_error_by_hand(tmp_path):
 def test_the_command_line_reports_and_refuses_disjoint_sets(tmp_path, capsys):
     a, b = report(tmp_path / "a.json", [60.0, 61.0]), report(tmp_path / "b.json", [61.0, 60.0])
     assert main(["--a", str(a), "--b", str(b), "--json", str(tmp_path / "out.json")]) == 0
-    assert "2 paired episodes" in capsys.readouterr().out and json.loads((tmp_path / "out.json").read_text())
+    out = capsys.readouterr().out
+    assert "2 paired episodes" in out and "  s seed 50000: 60.0 -> 61.0" in out  # each moved episode, by its scenario
+    moved = json.loads((tmp_path / "out.json").read_text())["moved"]
+    assert moved == [["s", 50000, 60.0, 61.0], ["s", 50001, 61.0, 60.0]]
     (tmp_path / "c.json").write_text(json.dumps({"episodes": [{"scenario": "t", "seed": 1, "score": 0.0}]}))
     assert main(["--a", str(a), "--b", str(tmp_path / "c.json")]) == 2
 
