@@ -91,6 +91,14 @@ GUARD_TOLERANCE = 1e-3
 REMEDY_STEPS = 12
 
 
+def day_ahead(now: tuple, day_before: tuple, then: tuple, pmax: np.ndarray) -> tuple:
+    """One step of the outlook (:meth:`Pipeline.outlook`): the injections (generator schedules, load p, load q)
+    ``now`` plus how they moved from ``day_before`` (a day before now) to ``then`` (a day before the step ahead), the
+    schedules kept within [0, ``pmax``]. Arrays of any leading shape (the benchmark passes whole weeks)."""
+    gen, load_p, load_q = (x + t - b for x, t, b in zip(now, then, day_before, strict=True))
+    return np.clip(gen, 0.0, pmax), load_p, load_q
+
+
 def dispatching(obs: Any) -> bool:
     """A redispatch is running: some generator's target or actual dispatch is not zero (the next step's setpoints
     are then grid2op's optimiser's, which only a simulation tells)."""
@@ -373,14 +381,10 @@ class Pipeline:
         now, seen = int(obs.current_step), self.history
         if any(now - t not in seen for t in (0, OUTLOOK_DAY)):
             return None
-        current, before, out = seen[now], seen[now - OUTLOOK_DAY], []
-        for ahead in OUTLOOK_STEPS:
-            then = seen.get(now - OUTLOOK_DAY + ahead)
-            if then is None:
-                return None
-            gen, load_p, load_q = (x + t - b for x, t, b in zip(current, then, before, strict=True))
-            out.append((np.clip(gen, 0.0, self.space.gen_pmax), load_p, load_q))
-        return out
+        then = [seen.get(now - OUTLOOK_DAY + ahead) for ahead in OUTLOOK_STEPS]
+        if any(t is None for t in then):
+            return None
+        return [day_ahead(seen[now], seen[now - OUTLOOK_DAY], t, self.space.gen_pmax) for t in then]
 
     def _holds_ahead(self, step: Step, candidates: list[Candidate]) -> np.ndarray:
         """Per candidate, whether it holds on :meth:`outlook`'s injections: at each step ahead its screened max rho

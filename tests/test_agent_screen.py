@@ -6,11 +6,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import MODELS, env
+from helpers import MODELS, ROOT, env
 
+from benchmarks import outlook_error
 from submission import screen as screen_module
 from submission.loader import load_agent
-from submission.pipeline import OUTLOOK_DAY, OUTLOOK_STEPS
+from submission.pipeline import OUTLOOK_DAY, OUTLOOK_STEPS, day_ahead
 from submission.rules import reverts, table_candidates, table_label
 from submission.screen import ScreenResult
 
@@ -286,3 +287,15 @@ def test_each_episode_screens_on_a_new_simulator():
     assert used.screen._sim is not earlier
     assert np.isfinite(results[0]).sum() > len(actions) // 2
     np.testing.assert_array_equal(results[0], results[1])
+
+
+def test_the_outlook_benchmark_scores_persistence_and_the_outlook_on_a_committed_week(capsys):
+    week = ROOT / "data" / "generated" / "track2_x1_week"
+    errors = outlook_error.week_errors(next(w for w in (week / "chronics").iterdir() if w.is_dir()))
+    assert set(errors) == {(what, a) for what in ("generation", "load") for a in OUTLOOK_STEPS}
+    assert all(0.0 < kept < 1.0 and 0.0 < outlook < 1.0 for kept, outlook in errors.values())
+    assert errors["load", max(OUTLOOK_STEPS)][1] < errors["load", max(OUTLOOK_STEPS)][0]  # a day's shape helps
+    assert outlook_error.main([str(week)]) == 0 and "persistence" in capsys.readouterr().out
+    now, before, then = (np.array([5.0, 1.0]),) * 3, (np.array([4.0, 2.0]),) * 3, (np.array([9.0, 0.0]),) * 3
+    gen, load_p, _ = day_ahead(now, before, then, np.array([8.0, 8.0]))
+    assert gen.tolist() == [8.0, 0.0] and load_p.tolist() == [10.0, -1.0]  # schedules within [0, pmax] only
