@@ -12,9 +12,9 @@
 #               mixes), so the weeks after it start one week later, from 2012-03-07
 #   validation4: generator seed 23000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14): fresh weeks for
 #               the next track-2 choice, once validation3 has been used; not in 'all'
-#   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15): fresh weeks for
-#               the next track-2 choice, once validation4 has been used; not in 'all'. validation3 to 5 are used (one
-#               choice each, docs/scenarios.md): the next choice needs a new set, with a new seed (>= 25000)
+#   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'.
+#               validation3 to 5 have each been used for one track-2 choice (docs/scenarios.md): the next choice
+#               needs a new set, with a new seed (>= 25000)
 # Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
