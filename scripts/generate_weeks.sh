@@ -15,12 +15,13 @@
 #   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'.
 #               validation3 to 5 have each been used for one track-2 choice (docs/scenarios.md): the next choice
 #               needs a new set, with a new seed (>= 25000)
-# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|all] [GRID ...]   (default: all, every grid)
+#   validation6: generator seed 25000, 50 more, one every 7 days from Sunday 2012-01-08 (to 12-16); not in 'all'
+# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|validation6|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
-sets=(train validation validation2 validation3 validation4 validation5 all)  # make_set's sets, and all
+sets=(train validation validation2 validation3 validation4 validation5 validation6 all)  # make_set's sets, and all
 known=0
 for set in "${sets[@]}"; do [ "$what" = "$set" ] && known=1; done
 if [ $known = 0 ]; then
@@ -52,6 +53,7 @@ make_set() {  # make_set GRID SET: the set's weeks, as the header lists them
       ;;
     validation4) generate "$1" "$2" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 ;;
     validation5) generate "$1" "$2" --seed 24000 --start 2012-01-07 --weeks 50 --every 7 ;;
+    validation6) generate "$1" "$2" --seed 25000 --start 2012-01-08 --weeks 50 --every 7 ;;
   esac
 }
 
