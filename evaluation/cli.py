@@ -27,9 +27,13 @@ def build_parser() -> argparse.ArgumentParser:
     add = parser.add_argument
     add(
         "--submission",
-        default=str(DEFAULT_SUBMISSION),
+        nargs="+",
+        default=[str(DEFAULT_SUBMISSION)],
+        metavar="SUBMISSION",
         help="submission package folder, or the zip to upload (root 'metadata' + 'submission/').\n"
-        f"Default: this repository's {DEFAULT_SUBMISSION.name}/ folder.",
+        "Several: each plays the same episodes against one do-nothing baseline (a paired comparison\n"
+        "for the price of one baseline; --json then names one file per submission). Default: this\n"
+        f"repository's {DEFAULT_SUBMISSION.name}/ folder.",
     )
     add(
         "--env",
@@ -59,7 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="stop every episode after N steps (do-nothing is cut the same way). Default: whole episodes.",
     )
-    add("--json", default=None, metavar="OUT", help="also write the per-episode figures and summary to this JSON file.")
+    add(
+        "--json",
+        nargs="+",
+        default=None,
+        metavar="OUT",
+        help="also write the per-episode figures and summary to this JSON file (one per submission).",
+    )
     add("--plot", default=None, metavar="OUT.png", help="also draw steps survived per episode against do-nothing.")
     add(
         "--logs",
@@ -108,6 +118,11 @@ def validate(args: argparse.Namespace) -> list[int]:
         raise UserError(f"--k must be >= 0, got {args.k}")
     if args.slow_clock is not None and not args.slow_clock >= 1.0:
         raise UserError(f"--slow-clock must be >= 1 (how many times slower the machine is), got {args.slow_clock}")
+    n = len(args.submission)
+    if args.json is not None and len(args.json) != n:
+        raise UserError(f"--json names {len(args.json)} file(s) for {n} submission(s): give one per submission")
+    if n > 1 and (args.logs is not None or args.plot is not None):
+        raise UserError(f"--logs and --plot are for one submission; {n} were given")
     if args.logs is not None and Path(args.logs).exists() and not Path(args.logs).is_dir():
         raise UserError(f"--logs {args.logs} exists and is not a folder")
     if args.seeds is None:
@@ -116,19 +131,21 @@ def validate(args: argparse.Namespace) -> list[int]:
     return parse_seeds(args.seeds)
 
 
-def run(args: argparse.Namespace, stack: ExitStack) -> dict:
-    """Score every section and return the report that --json writes (with each episode's game over, if logged)."""
+def run(args: argparse.Namespace, stack: ExitStack) -> list[dict]:
+    """Score every section and return the reports that --json writes, one per submission (with each episode's
+    game over, if logged)."""
     from .reporting import score_and_report
 
     seeds = validate(args)
     logs = None if args.logs is None else Path(args.logs)
     if args.slow_clock is not None:
         stack.enter_context(slowed_clock(args.slow_clock))
-    report = score_and_report(args.submission, args.env, seeds, stack, args.mix, args.max_step, args.k, logs)
-    report["slow_clock"] = args.slow_clock
+    reports = score_and_report(args.submission, args.env, seeds, stack, args.mix, args.max_step, args.k, logs)
+    for report in reports:
+        report["slow_clock"] = args.slow_clock
     if logs is not None:
-        draw_timelines(report)
-    return report
+        draw_timelines(reports[0])
+    return reports
 
 
 def draw_timelines(report: dict) -> None:
@@ -159,14 +176,14 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module=r"(grid2op|lightsim2grid)(\.|$)")
     try:
         with ExitStack() as stack:
-            report = run(args, stack)
+            reports = run(args, stack)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    for out, report in zip(args.json or (), reports, strict=True):
+        Path(out).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     if args.plot:
         from .plots import write_summary
 
-        write_summary(report["episodes"], Path(args.plot), f"{args.env}: steps survived vs do-nothing")
+        write_summary(reports[0]["episodes"], Path(args.plot), f"{args.env}: steps survived vs do-nothing")
     return 0

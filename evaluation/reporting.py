@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .inputs import env_sources
+from .inputs import UserError, env_sources
 from .loading import import_submission, submission_dir
 
 COLUMNS = ["scenario", "seed", "score", "steps/total", "do-nothing", "sim/step", "screen/step", "fallbacks"]
@@ -21,7 +21,7 @@ COLUMNS += ["exceptions", "budget out", "guarded", "act p50 ms", "act p99 ms", "
 
 
 def score_and_report(
-    submission: str | Path,
+    submissions: list[str | Path],
     env: str,
     seeds: list[int],
     stack: ExitStack,
@@ -29,36 +29,49 @@ def score_and_report(
     max_step: int | None = None,
     k: int | None = None,
     logs: Path | None = None,
-) -> dict:
-    """Score every section (env or mix), print one table each, and return the report that --json writes.
+) -> list[dict]:
+    """Score every section (env or mix), print one table each, and return the report that --json writes: one per
+    submission, in order. Several submissions play the same episodes against one do-nothing baseline (what a
+    paired comparison needs, for the price of one baseline).
 
-    ``stack`` owns the temporary folder of an extracted zip; ``logs`` keeps every episode (see ``scoring``).
+    ``stack`` owns the temporary folders of extracted zips; ``logs`` keeps every episode (see ``scoring``; one
+    submission only).
     """
     from .scoring import Submission, score_section  # grid2op is imported only once there is work to do
 
-    path = submission_dir(submission, stack)
-    scored = Submission(import_submission(path), path, k)
+    if logs is not None and len(submissions) != 1:
+        raise UserError(f"--logs keeps one submission's episodes; {len(submissions)} submissions were given")
+    paths = [submission_dir(submission, stack) for submission in submissions]
+    scored = [Submission(import_submission(path), path, k) for path in paths]
     sources = env_sources(env, mix)
-    report = {
-        "env": env,
-        "mix": sources[0][0] if len(sources) == 1 else None,
-        "submission": str(Path(submission).resolve()),
-        "seeds": seeds,
-        "max_step": max_step,
-        "k": k,
-        "logs": None if logs is None else str(logs.resolve()),
-        "episodes": [],
-    }
-    with tqdm(total=len(seeds) * len(sources), desc="episodes", unit="ep", file=sys.stderr) as bar:
+    reports = [
+        {
+            "env": env,
+            "mix": sources[0][0] if len(sources) == 1 else None,
+            "submission": str(Path(submission).resolve()),
+            "seeds": seeds,
+            "max_step": max_step,
+            "k": k,
+            "logs": None if logs is None else str(logs.resolve()),
+            "episodes": [],
+        }
+        for submission in submissions
+    ]
+    total = len(seeds) * len(sources) * len(submissions)
+    with tqdm(total=total, desc="episodes", unit="ep", file=sys.stderr) as bar:
         for section, source in sources:
-            episodes = score_section(section, source, seeds, scored, max_step or -1, bar, logs)
-            report["episodes"] += episodes
-            if len(sources) > 1:
-                report.setdefault("mixes", {})[section] = summarize(episodes)
-            title = f"{env}{f' / mix {section}' if section else ''}"
-            tqdm.write(f"\n{table(title, episodes, summarize(episodes))}\n", file=sys.stdout)
-    report["summary"] = summarize(report["episodes"])
-    return report
+            sections = score_section(section, source, seeds, scored, max_step or -1, bar, logs)
+            for report, episodes in zip(reports, sections, strict=True):
+                report["episodes"] += episodes
+                if len(sources) > 1:
+                    report.setdefault("mixes", {})[section] = summarize(episodes)
+                title = f"{env}{f' / mix {section}' if section else ''}"
+                if len(submissions) > 1:
+                    title += f" / {report['submission']}"
+                tqdm.write(f"\n{table(title, episodes, summarize(episodes))}\n", file=sys.stdout)
+    for report in reports:
+        report["summary"] = summarize(report["episodes"])
+    return reports
 
 
 def summarize(episodes: list[dict]) -> dict:

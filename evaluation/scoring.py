@@ -57,39 +57,44 @@ def score_section(
     mix: str | None,
     source: Path,
     seeds: list[int],
-    submission: Submission,
+    submissions: list[Submission],
     max_step: int,
     bar: tqdm,
     logs: Path | None = None,
-) -> list[dict]:
-    """Every seed on one environment (or mix), in rounds of at most one seed per scenario."""
+) -> list[list[dict]]:
+    """Every seed on one environment (or mix), in rounds of at most one seed per scenario: each submission's
+    episodes, in the order of ``submissions``, all scored against one do-nothing baseline per round."""
     probe = make_env(source)
     try:
         n_scenarios = len(probe.chronics_handler.available_chronics())
     finally:
         probe.close()
     section_logs = None if logs is None else (logs / mix if mix else logs)
-    episodes = []
+    episodes: list[list[dict]] = [[] for _ in submissions]
     for start in range(0, len(seeds), n_scenarios):
         with tempfile.TemporaryDirectory(prefix="sas_eval_") as tmp:
             env = private_env(source, Path(tmp))
             try:
-                episodes += score_round(
-                    env, seeds[start : start + n_scenarios], submission, max_step, bar, section_logs
-                )
+                rounds = score_round(env, seeds[start : start + n_scenarios], submissions, max_step, bar, section_logs)
             finally:
                 env.close()
-    for episode in episodes:
+        for mine, scored in zip(episodes, rounds, strict=True):
+            mine += scored
+    for episode in (e for mine in episodes for e in mine):
         episode["mix"] = mix
     return episodes
 
 
 def score_round(
-    env: Any, seeds: list[int], submission: Submission, max_step: int, bar: tqdm, logs: Path | None = None
-) -> list[dict]:
-    """Do-nothing and the submission on the same seeds; episode ``i`` plays scenario ``i``."""
-    # build the agent first: a submission without a model for this grid fails before the baseline is paid for
-    agent = RecordingAgent(build_agent(submission.module, env, submission.path, submission.k))
+    env: Any, seeds: list[int], submissions: list[Submission], max_step: int, bar: tqdm, logs: Path | None = None
+) -> list[list[dict]]:
+    """Do-nothing, then each submission, on the same seeds (episode ``i`` plays scenario ``i``): one baseline for
+    all of them (``ScoreL2RPN2020`` plays each agent on the episodes it computed do-nothing's statistics on).
+    ``logs`` only with one submission."""
+    if logs is not None and len(submissions) != 1:
+        raise ValueError("logs are kept for one submission at a time")
+    # build the agents first: a submission without a model for this grid fails before the baseline is paid for
+    agents = [RecordingAgent(build_agent(s.module, env, s.path, s.k)) for s in submissions]
     bar.set_postfix_str("do-nothing baseline")
     score = ScoreL2RPN2020(
         env,
@@ -100,6 +105,22 @@ def score_round(
         add_nb_highres_sim=True,
         verbose=0,
     )
+    dn_meta, dn_act_ms = score.stat_dn.get_metadata(), do_nothing_act_ms(env)
+    return [_score_agent(env, score, seeds, agent, dn_meta, dn_act_ms, max_step, bar, logs) for agent in agents]
+
+
+def _score_agent(
+    env: Any,
+    score: ScoreL2RPN2020,
+    seeds: list[int],
+    agent: RecordingAgent,
+    dn_meta: dict,
+    dn_act_ms: float,
+    max_step: int,
+    bar: tqdm,
+    logs: Path | None,
+) -> list[dict]:
+    """One submission's episodes against the round's do-nothing statistics."""
     bar.set_postfix_str("submission")
     with tempfile.TemporaryDirectory(prefix="sas_runner_") as raw:
         path_save = None if logs is None else Path(raw) / AGENTS[0]
@@ -110,7 +131,6 @@ def score_round(
             bar.set_postfix_str("do-nothing logs")
             play_do_nothing(env, seeds, max_step, Path(raw) / AGENTS[1])
         bar.update(len(seeds))
-        dn_meta, dn_act_ms = score.stat_dn.get_metadata(), do_nothing_act_ms(env)
         records = []
         for i, seed in enumerate(seeds):
             record = {"scenario": str(dn_meta[str(i)]["scenario_name"]), "seed": seed, "score": float(scores[i])}

@@ -4,24 +4,33 @@
 # whole-folder run `evaluate.py --env FOLDER --seeds SEED_START-...` would play it; one run per week writes each
 # week's JSON as soon as it is scored, and a rerun skips the weeks already scored.
 # Usage: bash scripts/evaluate_weeks.sh FOLDER SEED_START OUT_DIR [WEEK_INDEX ...]   (default: every week)
-# SUBMISSION=DIR scores another submission folder (a candidate's copy) instead of the repo's.
+# SUBMISSION=DIR scores another submission folder (a candidate's copy) instead of the repo's. AGAINST=DIR2 with
+# AGAINST_OUT=OUT2 also scores DIR2 on the same episodes, against the same do-nothing baseline (paid once), its JSONs
+# in OUT2: a paired comparison at ~2/3 of the cost of two runs; a week is skipped once both are scored.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 folder=${1:?generated env folder}; seed_start=${2:?first seed}; out=${3:?output folder}; shift 3
 python=${PYTHON:-.venv/bin/python}
-submission=(); [ -z "${SUBMISSION:-}" ] || submission=(--submission "$SUBMISSION")
+submissions=("${SUBMISSION:-submission}"); outs=("$out")
+if [ -n "${AGAINST:-}" ]; then
+  submissions+=("$AGAINST"); outs+=("${AGAINST_OUT:?AGAINST needs AGAINST_OUT, the folder of its JSONs}")
+fi
 mapfile -t weeks < <(ls "$folder/chronics" | grep -v '^\.' | sort)
 indices=("$@")
 [ ${#indices[@]} -gt 0 ] || indices=("${!weeks[@]}")
-mkdir -p "$out"
+mkdir -p "${outs[@]}"
 for i in "${indices[@]}"; do
   week=${weeks[$i]}
-  [ -f "$out/$week.json" ] && continue
+  jsons=(); for o in "${outs[@]}"; do jsons+=("$o/$week.json"); done
+  done_all=1; for j in "${jsons[@]}"; do [ -f "$j" ] || done_all=0; done
+  [ $done_all = 1 ] && continue
   one="$out/envs/$week"  # the folder's files with this one week (hard links: no copy of the data)
   rm -rf "$one" && mkdir -p "$one/chronics"
   find "$folder" -maxdepth 1 -type f -exec ln {} "$one/" \;
   cp -al "$folder/chronics/$week" "$one/chronics/$week"
-  "$python" evaluate.py "${submission[@]}" --env "$one" --seeds $((seed_start + i)) --json "$out/$week.json.tmp" > "$out/$week.log" 2>&1
-  mv "$out/$week.json.tmp" "$out/$week.json"
+  tmps=(); for j in "${jsons[@]}"; do tmps+=("$j.tmp"); done
+  "$python" evaluate.py --submission "${submissions[@]}" --env "$one" --seeds $((seed_start + i)) \
+    --json "${tmps[@]}" > "$out/$week.log" 2>&1
+  for j in "${jsons[@]}"; do mv "$j.tmp" "$j"; done
   rm -rf "$one"
 done

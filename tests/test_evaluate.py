@@ -107,6 +107,28 @@ def test_zip_submission_and_more_seeds_than_scenarios(fake_zip: Path, tmp_path: 
     assert statistics_folders() == []
 
 
+def test_several_submissions_score_as_each_alone_against_one_baseline(fake_zip: Path, tmp_path: Path) -> None:
+    """The shipped submission and the do-nothing zip in one run: each report is what its own run writes."""
+    if not HAS_MODEL:
+        pytest.skip(f"submission/models/{ENV} not built yet")
+    argv = ["--env", ENV, "--seeds", "0", "1", "--max-step", "10"]
+    shipped, fake = str(REPO / "submission"), str(fake_zip)
+    together = [tmp_path / "shipped.json", tmp_path / "fake.json"]
+    assert evaluate.main([*argv, "--submission", shipped, fake, "--json", *map(str, together)]) == 0
+    alone = {}
+    for name, submission in (("shipped", shipped), ("fake", fake)):
+        alone[name] = tmp_path / f"{name}_alone.json"
+        assert evaluate.main([*argv, "--submission", submission, "--json", str(alone[name])]) == 0
+    timing = ("act_p50_ms", "act_p99_ms", "act_max_ms", "do_nothing_act_ms", "mean_ms", "wall")
+    for out, name in zip(together, ("shipped", "fake"), strict=True):
+        pair, own = json.loads(out.read_text()), json.loads(alone[name].read_text())
+        assert pair["submission"] == own["submission"]
+        for a, b in zip(pair["episodes"], own["episodes"], strict=True):
+            same = [key for key in a if not any(t in key for t in timing)]
+            assert {key: a[key] for key in same} == {key: b[key] for key in same}
+    assert statistics_folders() == []
+
+
 @pytest.mark.parametrize("seeds", [["100"], ["99-101"], ["9999"]])
 def test_reserved_seeds_are_refused(seeds: list[str], capsys: pytest.CaptureFixture) -> None:
     assert evaluate.main(["--env", ENV, "--seeds", *seeds]) == 2
@@ -134,6 +156,8 @@ def test_training_seeds_warn(capsys: pytest.CaptureFixture) -> None:
         (["--env", ENV, "--mix", "x1"], "not a multi-mix"),
         (["--env", ENV, "--max-step", "0"], "--max-step"),
         (["--env", ENV, "--slow-clock", "0.5"], "--slow-clock"),
+        (["--env", ENV, "--json", "a.json", "b.json"], "one per submission"),
+        (["--env", ENV, "--submission", str(REPO / "submission"), str(REPO), "--logs", "x"], "for one submission"),
     ],
 )
 def test_user_errors_are_one_line(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
