@@ -12,16 +12,17 @@
 #               mixes), so the weeks after it start one week later, from 2012-03-07
 #   validation4: generator seed 23000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14): fresh weeks for
 #               the next track-2 choice, once validation3 has been used; not in 'all'
-#   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'.
-#               validation3 to 5 have each been used for one track-2 choice (docs/scenarios.md): the next choice
-#               needs a new set, with a new seed (>= 25000)
-#   validation6: generator seed 25000, 50 more, one every 7 days from Sunday 2012-01-08 (to 12-16); not in 'all'
-# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|validation6|all] [GRID ...]   (default: all, every grid)
+#   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'
+#   validation6: generator seed 25000, 50 more, one every 7 days from Sunday 2012-01-08 (to 12-16); not in 'all'.
+#               validation3 to 6 have each been used for one track-2 choice (docs/scenarios.md)
+#   validation7: generator seed 26000, 50 more, one every 7 days from Tuesday 2012-01-10 (to 12-18); not in 'all':
+#               fresh weeks for the next track-2 choice
+# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|validation6|validation7|all] [GRID ...]   (default: all, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 what=${1:-all}
-sets=(train validation validation2 validation3 validation4 validation5 validation6 all)  # make_set's sets, and all
+sets=(train validation validation2 validation3 validation4 validation5 validation6 validation7 all)  # make_set's sets, and all
 known=0
 for set in "${sets[@]}"; do [ "$what" = "$set" ] && known=1; done
 if [ $known = 0 ]; then
@@ -54,6 +55,7 @@ make_set() {  # make_set GRID SET: the set's weeks, as the header lists them
     validation4) generate "$1" "$2" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 ;;
     validation5) generate "$1" "$2" --seed 24000 --start 2012-01-07 --weeks 50 --every 7 ;;
     validation6) generate "$1" "$2" --seed 25000 --start 2012-01-08 --weeks 50 --every 7 ;;
+    validation7) generate "$1" "$2" --seed 26000 --start 2012-01-10 --weeks 50 --every 7 ;;
   esac
 }
 

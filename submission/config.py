@@ -99,11 +99,6 @@ SCHEMA: dict[str, Key] = {
         _number(0.0, 10.0, none=True),
         "also the rest of the table while the best leaves max rho >= this (0: at once)",
     ),
-    "act_gain": Key(
-        None,
-        _number(0.0, 10.0, none=True),
-        "a step needing action whose do-nothing keeps max rho below 1: act only when that lowers it by >= this",
-    ),
     "loss_margin": Key(0.0, _number(0.0, 10.0), "among candidates this close to the best risk, lowest losses win"),
     "revert_loss_margin": Key(
         None, _number(-1e6, 1e6, none=True), "revert only when its screened losses exceed do-nothing's by <= this (MW)"

@@ -34,7 +34,6 @@ class Settings:
     redispatch: bool
     n_confirm: int
     widen_rho: float | None
-    act_gain: float | None
     loss_margin: float
     revert_loss_margin: float | None
     loss_topology_gain: float | None
@@ -52,7 +51,7 @@ class Settings:
         return cls(
             table_size if config["k"] is None else int(config["k"]), float(config["rho_threshold"]),
             float(config["revert_rho"]), int(config["maintenance_horizon"]), bool(config["redispatch"]),
-            int(config["confirm"]), maybe("widen_rho", float), maybe("act_gain", float), float(config["loss_margin"]),
+            int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
             maybe("guard_remedy", float),
@@ -75,8 +74,6 @@ class Step:
     schedule_move: np.ndarray | None
 
 
-#: max rho from which a line's overflow counter runs (grid2op trips a line that stays at or above it too long)
-OVERFLOW_RHO = 1.0
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
@@ -349,38 +346,26 @@ class Pipeline:
         """Reconnections and the policy's top-K scored, the best confirmed (rows the scorer cannot model are
         simulated among those); while the best leaves max rho at ``widen_rho`` or above, the rest of the table
         (``widen_rho`` 0: the whole table at once; null: never; rows the scorer cannot model are simulated there
-        only when do-nothing ends the game); then generation shifts on top of the best. Each must beat
-        :meth:`_bar` (``act_gain``), reconnections only do-nothing."""
+        only when do-nothing ends the game); then generation shifts on top of the best."""
         obs, s, lost = step.obs, self.settings, step.do_nothing is None
         ranking = top_k(self.policy.scores(obs), len(self.table))
-        reconnections = self._reconnections(obs)
-        first = reconnections + self._table_candidates(obs, ranking[: s.k])
+        first = self._reconnections(obs) + self._table_candidates(obs, ranking[: s.k])
         n_top, at_once = len(first), s.widen_rho is not None and s.widen_rho <= 0
         if at_once:  # the whole table at once
             first += self._table_candidates(obs, ranking[s.k :])
-        bar = self._bar(step)
-        found = self._confirm(step, first, bar, first_k=n_top).best
-        if found is None and bar != step.do_nothing and reconnections:  # a line back in needs no more than a gain
-            found = self._confirm_all(step, reconnections, step.do_nothing)
+        found = self._confirm(step, first, step.do_nothing, first_k=n_top).best
         widen = not at_once and s.widen_rho is not None and (found is None or found.risk >= s.widen_rho)
         if widen and s.k < len(ranking) and not self.evaluate.exhausted:  # the rest built only when needed
-            rest, baseline = self._table_candidates(obs, ranking[s.k :]), found.risk if found else bar
+            rest, baseline = self._table_candidates(obs, ranking[s.k :]), found.risk if found else step.do_nothing
             found = self._confirm(step, rest, baseline, first_k=len(rest) if lost else 0).best or found
         if s.redispatch and (found is None or found.risk >= s.rho_threshold) and not self.evaluate.exhausted:
-            base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if lost else bar, 0)
+            base = found or SearchResult(self.do_nothing, "do-nothing", math.inf if lost else step.do_nothing, 0)
             # under a running dispatch the screen ranks shifts approximately (lost: always), ``shift_confirm`` many
             # confirmed when the grid is not lost
             ranked_only = s.shift_confirm is not None and not lost and step.next_dispatch is not None
             approximate = lost or s.shift_confirm is not None
             found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
-        return None if found is not None and found.action is self.do_nothing else found
-
-    def _bar(self, step: Step) -> float | None:
-        """The risk a corrective action must beat: do-nothing's (None: it ends the game); with ``act_gain``, while
-        do-nothing keeps every line below :data:`OVERFLOW_RHO` (no overflow counter runs), lower by that gain: a
-        topology or shift that lowers max rho by less is not worth leaving do-nothing's trajectory for."""
-        dn, gain = step.do_nothing, self.settings.act_gain
-        return dn if dn is None or gain is None or dn >= OVERFLOW_RHO else dn - gain
+        return found
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model

@@ -241,37 +241,3 @@ def test_each_episode_screens_on_a_new_simulator():
     assert used.screen._sim is not earlier
     assert np.isfinite(results[0]).sum() > len(actions) // 2
     np.testing.assert_array_equal(results[0], results[1])
-
-
-def test_act_gain_keeps_do_nothing_unless_an_action_lowers_its_max_rho_by_the_gain():
-    e = env(CASE14)
-    loaded = {"screen": True, "rho_threshold": 0.0, "k": None}  # every step needs action
-    e.set_id(0)
-    obs = e.reset(seed=10004)
-    plain = load_agent(e.action_space, MODELS / CASE14, loaded)
-    plain.reset(obs)
-    plain.act(obs, 0.0, False)
-    played = plain.step_records[-1]
-    do_nothing = plain.evaluate.__class__()(obs, e.action_space({}))
-    assert played["kind"] == "table" and do_nothing < 1.0  # below the overflow: act_gain applies
-    gain = do_nothing - played["risk_after"]
-    assert gain > 0
-    labels = {}
-    for act_gain in (0.0, gain / 2, gain + 1e-3, 10.0):
-        agent = load_agent(e.action_space, MODELS / CASE14, {**loaded, "act_gain": act_gain})
-        agent.reset(obs)
-        agent.act(obs, 0.0, False)
-        labels[act_gain] = agent.step_records[-1]["label"]
-    assert labels[0.0] == labels[gain / 2] == played["label"]  # it beats do-nothing by more than the gain
-    assert labels[gain + 1e-3] == labels[10.0] == "do-nothing"  # nothing lowers max rho by that much
-
-
-def test_act_gain_does_not_apply_once_do_nothing_overflows():
-    e = env(CASE14)
-    agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "act_gain": 0.05})
-    bar = lambda risk: agent.pipeline._bar(SimpleNamespace(do_nothing=risk))  # noqa: E731
-    assert bar(0.97) == pytest.approx(0.92)  # below 1: an action must lower max rho by the gain
-    assert bar(1.0) == 1.0 and bar(1.3) == 1.3  # an overflow counter runs: any gain is worth it
-    assert bar(None) is None  # do-nothing ends the game: anything that survives
-    agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True})
-    assert agent.pipeline._bar(SimpleNamespace(do_nothing=0.97)) == 0.97  # off: do-nothing's own risk
