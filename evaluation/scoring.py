@@ -90,9 +90,7 @@ def score_round(
 ) -> list[list[dict]]:
     """Do-nothing, then each submission, on the same seeds (episode ``i`` plays scenario ``i``): one baseline for
     all of them (``ScoreL2RPN2020`` plays each agent on the episodes it computed do-nothing's statistics on).
-    ``logs`` only with one submission."""
-    if logs is not None and len(submissions) != 1:
-        raise ValueError("logs are kept for one submission at a time")
+    ``logs`` only with one submission (``score_and_report`` refuses more)."""
     # build the agents first: a submission without a model for this grid fails before the baseline is paid for
     agents = [RecordingAgent(build_agent(s.module, env, s.path, s.k)) for s in submissions]
     bar.set_postfix_str("do-nothing baseline")
@@ -105,8 +103,12 @@ def score_round(
         add_nb_highres_sim=True,
         verbose=0,
     )
-    dn_meta, dn_act_ms = score.stat_dn.get_metadata(), do_nothing_act_ms(env)
-    return [_score_agent(env, score, seeds, agent, dn_meta, dn_act_ms, max_step, bar, logs) for agent in agents]
+    dn_meta = score.stat_dn.get_metadata()
+    scored = [_score_agent(env, score, seeds, agent, dn_meta, max_step, bar, logs) for agent in agents]
+    dn_act_ms = do_nothing_act_ms(env)
+    for record in (r for records in scored for r in records):
+        record["do_nothing_act_ms"] = dn_act_ms
+    return scored
 
 
 def _score_agent(
@@ -115,7 +117,6 @@ def _score_agent(
     seeds: list[int],
     agent: RecordingAgent,
     dn_meta: dict,
-    dn_act_ms: float,
     max_step: int,
     bar: tqdm,
     logs: Path | None,
@@ -138,7 +139,7 @@ def _score_agent(
             # the do-nothing statistics store one observation per step plus the initial one
             record["do_nothing_steps"] = int(dn_meta[str(i)]["nb_step"]) - 1
             record |= episode_stats(agent.episodes[i], int(highres[i]))
-            record |= {"do_nothing_act_ms": dn_act_ms, "logs": None}
+            record |= {"do_nothing_act_ms": None, "logs": None}  # do-nothing's timing: score_round's
             if logs is not None:
                 record["logs"] = str(keep_logs(Path(raw), record, logs / f"seed_{seed}", agent.episodes[i]))
             records.append(record)

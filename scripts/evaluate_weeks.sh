@@ -6,7 +6,8 @@
 # Usage: bash scripts/evaluate_weeks.sh FOLDER SEED_START OUT_DIR [WEEK_INDEX ...]   (default: every week)
 # SUBMISSION=DIR scores another submission folder (a candidate's copy) instead of the repo's. AGAINST=DIR2 with
 # AGAINST_OUT=OUT2 also scores DIR2 on the same episodes, against the same do-nothing baseline (paid once), its JSONs
-# in OUT2: a paired comparison at ~2/3 of the cost of two runs; a week is skipped once both are scored.
+# in OUT2: a paired comparison without a second baseline (docs/scenarios.md: ~45 s a week against ~80 s for two
+# runs, both mixes side by side); a week is skipped once both are scored.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 folder=${1:?generated env folder}; seed_start=${2:?first seed}; out=${3:?output folder}; shift 3
