@@ -121,8 +121,8 @@ def validate(args: argparse.Namespace) -> list[int]:
     n = len(args.submission)
     if args.json is not None and len(args.json) != n:
         raise UserError(f"--json names {len(args.json)} file(s) for {n} submission(s): give one per submission")
-    if n > 1 and (args.logs is not None or args.plot is not None):
-        raise UserError(f"--logs and --plot are for one submission; {n} were given")
+    if n > 1 and args.plot is not None:  # --logs with several: score_and_report refuses it
+        raise UserError(f"--plot is for one submission; {n} were given")
     if args.logs is not None and Path(args.logs).exists() and not Path(args.logs).is_dir():
         raise UserError(f"--logs {args.logs} exists and is not a folder")
     if args.seeds is None:

@@ -40,7 +40,7 @@ def score_and_report(
     from .scoring import Submission, score_section  # grid2op is imported only once there is work to do
 
     if logs is not None and len(submissions) != 1:
-        raise UserError(f"--logs keeps one submission's episodes; {len(submissions)} submissions were given")
+        raise UserError(f"--logs is for one submission; {len(submissions)} were given")
     paths = [submission_dir(submission, stack) for submission in submissions]
     scored = [Submission(import_submission(path), path, k) for path in paths]
     sources = env_sources(env, mix)

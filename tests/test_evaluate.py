@@ -158,6 +158,7 @@ def test_training_seeds_warn(capsys: pytest.CaptureFixture) -> None:
         (["--env", ENV, "--slow-clock", "0.5"], "--slow-clock"),
         (["--env", ENV, "--json", "a.json", "b.json"], "one per submission"),
         (["--env", ENV, "--submission", str(REPO / "submission"), str(REPO), "--logs", "x"], "for one submission"),
+        (["--env", ENV, "--submission", str(REPO / "submission"), str(REPO), "--plot", "x.png"], "for one submission"),
     ],
 )
 def test_user_errors_are_one_line(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
