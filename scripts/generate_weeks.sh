@@ -17,15 +17,30 @@
 #               validation3 to 6 have each been used for one track-2 choice (docs/scenarios.md)
 #   validation7: generator seed 26000, 50 more, one every 7 days from Tuesday 2012-01-10 (to 12-18); not in 'all':
 #               fresh weeks for the next track-2 choice
-# Usage: bash scripts/generate_weeks.sh [train|validation|validation2|validation3|validation4|validation5|validation6|validation7|all] [GRID ...]   (default: all, every grid)
+# Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
+# Every generator run, as "SET FLAG...": the one list of the sets (validation3 takes two runs, around 2012-02-29).
+runs=(
+  "train --seed 10000 --start 2012-01-02 --weeks 50"
+  "validation --seed 20000 --start 2012-01-05 --weeks 20 --every 18"
+  "validation2 --seed 21000 --start 2012-01-09 --weeks 30 --every 12"
+  "validation3 --seed 22000 --start 2012-01-04 --weeks 8 --every 7"
+  "validation3 --seed 22000 --start 2012-03-07 --weeks 42 --every 7"
+  "validation4 --seed 23000 --start 2012-01-06 --weeks 50 --every 7"
+  "validation5 --seed 24000 --start 2012-01-07 --weeks 50 --every 7"
+  "validation6 --seed 25000 --start 2012-01-08 --weeks 50 --every 7"
+  "validation7 --seed 26000 --start 2012-01-10 --weeks 50 --every 7"
+)
+sets=(all)
+for run in "${runs[@]}"; do
+  set=${run%% *}
+  [[ " ${sets[*]} " == *" $set "* ]] || sets+=("$set")
+done
+
 what=${1:-all}
-sets=(train validation validation2 validation3 validation4 validation5 validation6 validation7 all)  # make_set's sets, and all
-known=0
-for set in "${sets[@]}"; do [ "$what" = "$set" ] && known=1; done
-if [ $known = 0 ]; then
+if [[ " ${sets[*]} " != *" $what "* ]]; then
   echo "generate_weeks.sh: unknown set '$what' (one of: ${sets[*]})" >&2; exit 2
 fi
 shift || true
@@ -33,30 +48,13 @@ grids=("$@")
 [ ${#grids[@]} -gt 0 ] || grids=(l2rpn_neurips_2020_track2/x1 l2rpn_neurips_2020_track2/x2.5 l2rpn_neurips_2020_track1)
 python=${PYTHON:-.venv/bin/python}
 
-folder() {  # data/weeks/<grid with / as _>_<set>
-  echo "data/weeks/${1//\//_}_$2"
-}
-
-generate() {  # generate GRID SET FLAG...: one training.generate run into the set's folder
-  local grid=$1 set=$2
-  shift 2
-  "$python" -m training.generate --env "$grid" "$@" --out "$(folder "$grid" "$set")"
-}
-
-make_set() {  # make_set GRID SET: the set's weeks, as the header lists them
-  case "$2" in
-    train) generate "$1" "$2" --seed 10000 --start 2012-01-02 --weeks 50 ;;
-    validation) generate "$1" "$2" --seed 20000 --start 2012-01-05 --weeks 20 --every 18 ;;
-    validation2) generate "$1" "$2" --seed 21000 --start 2012-01-09 --weeks 30 --every 12 ;;
-    validation3)
-      generate "$1" "$2" --seed 22000 --start 2012-01-04 --weeks 8 --every 7
-      generate "$1" "$2" --seed 22000 --start 2012-03-07 --weeks 42 --every 7
-      ;;
-    validation4) generate "$1" "$2" --seed 23000 --start 2012-01-06 --weeks 50 --every 7 ;;
-    validation5) generate "$1" "$2" --seed 24000 --start 2012-01-07 --weeks 50 --every 7 ;;
-    validation6) generate "$1" "$2" --seed 25000 --start 2012-01-08 --weeks 50 --every 7 ;;
-    validation7) generate "$1" "$2" --seed 26000 --start 2012-01-10 --weeks 50 --every 7 ;;
-  esac
+make_set() {  # make_set GRID SET: the set's runs, into data/weeks/<grid with / as _>_<set>
+  local run flags
+  for run in "${runs[@]}"; do
+    [ "${run%% *}" = "$2" ] || continue
+    read -ra flags <<< "${run#* }"
+    "$python" -m training.generate --env "$1" "${flags[@]}" --out "data/weeks/${1//\//_}_$2"
+  done
 }
 
 for grid in "${grids[@]}"; do  # every grid's validation weeks first, then the training weeks
