@@ -7,14 +7,21 @@
 # SUBMISSION=DIR scores another submission folder (a candidate's copy) instead of the repo's. AGAINST=DIR2 with
 # AGAINST_OUT=OUT2 also scores DIR2 on the same episodes, against the same do-nothing baseline (paid once), its JSONs
 # in OUT2: a paired comparison without a second baseline (docs/scenarios.md: ~45 s a week against ~80 s for two
-# runs, both mixes side by side); a week is skipped once both are scored.
+# runs, both mixes side by side); a week is skipped once all are scored. Several: AGAINST="DIR2 DIR3" with
+# AGAINST_OUT="OUT2 OUT3" (space-separated, in the same order; paths without spaces).
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 folder=${1:?generated env folder}; seed_start=${2:?first seed}; out=${3:?output folder}; shift 3
 python=${PYTHON:-.venv/bin/python}
 submissions=("${SUBMISSION:-submission}"); outs=("$out")
 if [ -n "${AGAINST:-}" ]; then
-  submissions+=("$AGAINST"); outs+=("${AGAINST_OUT:?AGAINST needs AGAINST_OUT, the folder of its JSONs}")
+  read -ra against <<< "$AGAINST"
+  read -ra against_out <<< "${AGAINST_OUT:?AGAINST needs AGAINST_OUT, the folders of their JSONs}"
+  if [ ${#against[@]} != ${#against_out[@]} ]; then
+    echo "evaluate_weeks.sh: AGAINST names ${#against[@]} folder(s) and AGAINST_OUT ${#against_out[@]}: one each" >&2
+    exit 2
+  fi
+  submissions+=("${against[@]}"); outs+=("${against_out[@]}")
 fi
 mapfile -t weeks < <(ls "$folder/chronics" | grep -v '^\.' | sort)
 indices=("$@")
