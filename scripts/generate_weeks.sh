@@ -13,10 +13,9 @@
 #   validation4: generator seed 23000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14): fresh weeks for
 #               the next track-2 choice, once validation3 has been used; not in 'all'
 #   validation5: generator seed 24000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'
-#   validation6: generator seed 25000, 50 more, one every 7 days from Sunday 2012-01-08 (to 12-16); not in 'all'.
-#               validation3 to 6 have each been used for one track-2 choice (docs/scenarios.md)
-#   validation7: generator seed 26000, 50 more, one every 7 days from Tuesday 2012-01-10 (to 12-18); not in 'all':
-#               used for the act_gain choice of 2026-12-25 (docs/scenarios.md)
+#   validation6: generator seed 25000, 50 more, one every 7 days from Sunday 2012-01-08 (to 12-16); not in 'all'
+#   validation7: generator seed 26000, 50 more, one every 7 days from Tuesday 2012-01-10 (to 12-18); not in 'all'.
+#               validation3 to 7 have each been used for one track-2 choice (docs/scenarios.md)
 #   validation8: generator seed 27000, 50 more, one every 7 days from Thursday 2012-01-12 (to 12-20); not in 'all':
 #               fresh weeks for the next track-2 choice
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
