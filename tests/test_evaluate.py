@@ -89,6 +89,15 @@ def test_bundled_env_folder_is_not_modified(shipped_run: dict) -> None:
     assert shipped_run["after"] == shipped_run["before"] == []
 
 
+def test_without_json_the_table_is_printed_and_the_run_succeeds(
+    fake_zip: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """README's command writes no file: the table is the output, and the exit status is 0."""
+    assert evaluate.main(["--submission", str(fake_zip), "--env", ENV, "--seeds", "0", "--max-step", "3"]) == 0
+    assert "do-nothing: score 0 by definition" in capsys.readouterr().out
+    assert statistics_folders() == []
+
+
 def test_zip_submission_and_more_seeds_than_scenarios(fake_zip: Path, tmp_path: Path) -> None:
     """4 seeds on 3 scenarios: scored in rounds, episode i plays scenario i mod 3, do-nothing matches itself."""
     out = tmp_path / "r.json"
