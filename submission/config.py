@@ -104,7 +104,10 @@ SCHEMA: dict[str, Key] = {
         None, _number(-1e6, 1e6, none=True), "revert only when its screened losses exceed do-nothing's by <= this (MW)"
     ),
     "loss_topology_gain": Key(
-        None, _number(0.0, 1e6, none=True), "screen on, quiet step: play a top-K topology lowering losses >= this (MW)"
+        None,
+        _number(0.0, 1e6, none=True),
+        "screen on, quiet step: play a top-K topology lowering losses >= this (MW); at or above revert_rho, also a "
+        "revert, and max rho must not rise, next step nor on the outlook of the next hours",
     ),
     "shift_confirm": Key(
         None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"

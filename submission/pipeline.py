@@ -62,8 +62,9 @@ class Settings:
 class Step:
     """One observation as the stages see it: the outages maintenance brings soon, the next step's dispatch (while one
     runs), do-nothing's confirmed risk (None: it ends the game, or it was not simulated on a quiet step) and
-    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), and how
-    far each generator's schedule moved since the last step (None on an episode's first)."""
+    screened losses, whether the step is quiet (no line at or above the threshold, now or after do-nothing), how
+    far each generator's schedule moved since the last step (None on an episode's first) and do-nothing's screened
+    risk (NaN: the scorer cannot model it)."""
 
     obs: Any
     due: list[tuple[int, ...]]
@@ -72,8 +73,15 @@ class Step:
     losses: float
     quiet: bool
     schedule_move: np.ndarray | None
+    risk: float
 
 
+#: above the revert threshold, a loss-lowering move's simulated max rho may exceed do-nothing's screened one by this
+LOSS_TOLERANCE = 1e-3
+#: the outlook's day in steps: a later step's injections are the current ones plus how they moved a day before
+OUTLOOK_DAY = 288
+#: the steps ahead (1, 2 and 3 hours) on whose outlook a loaded quiet step's loss-lowering move must hold
+OUTLOOK_STEPS = (12, 24, 36)
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
@@ -81,6 +89,14 @@ GUARD_TOLERANCE = 1e-3
 #: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
 #: the line status changes
 REMEDY_STEPS = 12
+
+
+def day_ahead(now: tuple, day_before: tuple, then: tuple, pmax: np.ndarray) -> tuple:
+    """One step of the outlook (:meth:`Pipeline.outlook`): the injections (generator schedules, load p, load q)
+    ``now`` plus how they moved from ``day_before`` (a day before now) to ``then`` (a day before the step ahead), the
+    schedules kept within [0, ``pmax``]. Arrays of any leading shape (the benchmark passes whole weeks)."""
+    gen, load_p, load_q = (x + t - b for x, t, b in zip(now, then, day_before, strict=True))
+    return np.clip(gen, 0.0, pmax), load_p, load_q
 
 
 def dispatching(obs: Any) -> bool:
@@ -117,8 +133,9 @@ class Pipeline:
         self.reset()
 
     def reset(self) -> None:
-        """Start of an episode: forget the last step's generator schedule."""
+        """Start of an episode: forget the last step's generator schedule and the injections seen."""
         self.n_screened, self.schedule = 0, None
+        self.history: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
@@ -147,7 +164,10 @@ class Pipeline:
         schedule = np.asarray(obs.gen_p, dtype=np.float64) - np.asarray(obs.actual_dispatch, dtype=np.float64)
         last, self.schedule = self.schedule, schedule
         move = None if last is None or last.shape != schedule.shape else schedule - last
-        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move)
+        now = int(obs.current_step)
+        self.history[now] = (schedule, np.asarray(obs.load_p, np.float64), np.asarray(obs.load_q, np.float64))
+        self.history.pop(now - OUTLOOK_DAY - 1, None)
+        return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move, value)
 
     # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
     def quiet_step(self, step: Step) -> SearchResult | None:
@@ -169,6 +189,8 @@ class Pipeline:
                 found = self._confirm_all(step, unwind, s.revert_rho)
             if found is None and s.loss_topology_gain is not None and np.isfinite(step.losses):
                 found = self._lower_losses(step)
+        elif found is None and s.loss_topology_gain is not None and np.isfinite(step.losses + step.risk):
+            found = self._lower_losses(step, ceiling=step.risk)
         return found
 
     def _guard(self, step: Step) -> SearchResult | None:
@@ -327,19 +349,65 @@ class Pipeline:
 
         return self._confirm_all(step, reverts, self.settings.revert_rho, keep)
 
-    def _lower_losses(self, step: Step) -> SearchResult | None:
+    def _lower_losses(self, step: Step, ceiling: float | None = None) -> SearchResult | None:
         """Among the policy's top-K, the table topologies whose screened losses are below do-nothing's by
         ``loss_topology_gain`` MW or more and whose screened risk stays below the revert threshold; the ``confirm``
-        lowest-loss of them confirmed, the best played below the revert threshold (the score pays for losses)."""
+        lowest-loss of them confirmed, the best played below the revert threshold (the score pays for losses).
+        With a ``ceiling`` (a quiet step at or above the revert threshold: do-nothing's screened risk), the reverts
+        compete too, and a move must not raise max rho: screened at most the ceiling, simulated below it plus
+        :data:`LOSS_TOLERANCE`; and it must hold over the next hours (:meth:`_holds_ahead`)."""
         s, limit = self.settings, step.losses - self.settings.loss_topology_gain
+        below = s.revert_rho if ceiling is None else ceiling + LOSS_TOLERANCE
 
         def keep(scored: Scored) -> np.ndarray:
             value, losses = scored.risk, scored.losses
-            ok = np.flatnonzero(np.isfinite(value) & (value < s.revert_rho) & np.isfinite(losses) & (losses <= limit))
-            return ok[np.argsort(losses[ok], kind="stable")][: s.n_confirm]
+            ok = np.isfinite(value) & np.isfinite(losses) & (losses <= limit)
+            ok = np.flatnonzero(ok & ((value < s.revert_rho) if ceiling is None else (value <= ceiling)))
+            ok = ok[np.argsort(losses[ok], kind="stable")][: s.n_confirm]
+            return ok if ceiling is None else ok[self._holds_ahead(step, [candidates[i] for i in ok])]
 
-        table = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
-        return self._confirm(step, table, s.revert_rho, keep=keep).best
+        candidates = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
+        if ceiling is not None and self.outlook(step.obs) is None:
+            return None
+        if ceiling is not None:
+            reverts = [Candidate(label, action) for label, action in rules.reverts(step.obs, self.space)]
+            candidates = reverts + candidates
+        return self._confirm(step, candidates, below, keep=keep).best
+
+    def outlook(self, obs: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+        """The injections (generator schedules, load p, load q) expected :data:`OUTLOOK_STEPS` steps ahead: the
+        current ones plus how they moved over the same steps a day (:data:`OUTLOOK_DAY`) before, schedules kept
+        within [0, pmax]; None until the agent has seen that day (never the chronics' future)."""
+        now, seen = int(obs.current_step), self.history
+        if any(now - t not in seen for t in (0, OUTLOOK_DAY)):
+            return None
+        then = [seen.get(now - OUTLOOK_DAY + ahead) for ahead in OUTLOOK_STEPS]
+        if any(t is None for t in then):
+            return None
+        return [day_ahead(seen[now], seen[now - OUTLOOK_DAY], t, self.space.gen_pmax) for t in then]
+
+    def _holds_ahead(self, step: Step, candidates: list[Candidate]) -> np.ndarray:
+        """Per candidate, whether it holds on :meth:`outlook`'s injections: at each step ahead its screened max rho
+        at most do-nothing's plus :data:`LOSS_TOLERANCE`, and its screened losses summed over them below
+        do-nothing's. False throughout when the screen cannot model the outlook or the rows are spent."""
+        screen, outlook = getattr(self.scorer, "screen", None), self.outlook(step.obs)
+        holds = np.ones(len(candidates), dtype=bool)
+        if not candidates or screen is None or outlook is None:
+            return ~holds
+        actions = [self.do_nothing] + [c.action for c in candidates]
+        index = [None] + [c.table_index for c in candidates]
+        losses = np.zeros(len(actions))
+        for injections in outlook:
+            if self._rows_spent():
+                return ~holds
+            result = screen.score(step.obs, actions, index, next_dispatch=step.next_dispatch, injections=injections)
+            self._count(int(result.n_rows))
+            value = np.where(result.supported, result.risk, np.nan)
+            if not np.isfinite(value[0]):
+                return ~holds
+            holds &= np.isfinite(value[1:]) & (value[1:] <= value[0] + LOSS_TOLERANCE)
+            losses += np.asarray(result.losses, dtype=np.float64)
+        return holds & np.isfinite(losses[1:]) & (losses[1:] < losses[0])
 
     # -- a step that needs action: the action set, the rest of the table, generation shifts -------------------------
     def risk_step(self, step: Step) -> SearchResult | None:

@@ -157,6 +157,7 @@ class Screen:
         contingencies: Sequence[int | Sequence[int]] = (),
         next_dispatch: np.ndarray | None = None,
         approximate_redispatch: bool = False,
+        injections: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> ScreenResult:
         """Screen ``actions`` from ``obs`` on the next step's forecast injections; never raises for a bad row.
 
@@ -172,6 +173,8 @@ class Screen:
             approximate_redispatch: model a redispatch shift while a dispatch already runs as if grid2op played
                 it as asked (its optimiser spreads it over other generators: rho off by 1e-3 to 5e-3); good enough
                 to rank shifts that simulate then confirms. Off, such rows are unsupported.
+            injections: (generator schedules, load p, load q) to screen on instead of the forecast's (an outlook
+                of a later step); a running dispatch is added to the schedules as to the forecast's.
         """
         n = len(actions)
         lines = [(int(c),) if np.ndim(c) == 0 else tuple(int(x) for x in c) for c in contingencies]
@@ -180,7 +183,7 @@ class Screen:
         if table_index is not None and len(table_index) != n:
             raise ValueError(f"{len(table_index)} table indices for {n} actions")
         try:
-            state = self._state(obs, next_dispatch, approximate_redispatch) if n else None
+            state = self._state(obs, next_dispatch, approximate_redispatch, injections) if n else None
             if state is None:
                 return ScreenResult.unsupported(n, len(lines))
             self.observe(obs)
@@ -221,31 +224,37 @@ class Screen:
                 set_bus[where] = np.where((final > 0) & ~state.out_pos[where], 3 - final, set_bus[where])
         return row if np.array_equal(set_bus, row.set_bus) else self._row(set_bus, row.set_status, row.redispatch)
 
-    def _state(self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool) -> State | None:
+    def _state(
+        self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool, injections: tuple | None = None
+    ) -> State | None:
         """``_new_state``, once per observation: the screens of one step (do-nothing, the action set, the rest of
         the table, shifts) share it (grid2op's ``Simulator.set_state`` copies the observation, ~5 ms on track 2).
         The observation is held, so that its ``id`` cannot come back as another's."""
-        inputs = (int(obs.current_step), None if next_dispatch is None else np.asarray(next_dispatch).tobytes(),
-                  approximate)  # fmt: skip
+        dispatch = None if next_dispatch is None else np.asarray(next_dispatch).tobytes()
+        outlook = None if injections is None else b"".join(np.asarray(x).tobytes() for x in injections)
+        inputs = (int(obs.current_step), dispatch, approximate, outlook)
         held, held_inputs, state = self._last_state
         if held is obs and held_inputs == inputs:
             return state
-        state = self._new_state(obs, next_dispatch, approximate)
+        state = self._new_state(obs, next_dispatch, approximate, injections)
         self._last_state = (obs, inputs, state)
         return state
 
-    def _new_state(self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool) -> State | None:
-        """The simulator put on the next step's forecast injections, or None when the screen cannot model them."""
+    def _new_state(
+        self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool, injections: tuple | None = None
+    ) -> State | None:
+        """The simulator put on the next step's forecast injections (or ``injections``), or None when the screen
+        cannot model them."""
         if self._sim is None or type(self._sim.current_obs) is not type(obs):
             self._sim = obs.get_simulator()
         backend = self._sim.backend
         if not isinstance(backend, self._ls.LightSimBackend):
             _warn_once(f"the simulator's backend is a {type(backend).__name__}, not a LightSimBackend")
             return None
-        injections = self._injections(obs, next_dispatch, approximate)
-        if injections is None:
+        modelled = self._injections(obs, next_dispatch, approximate, injections)
+        if modelled is None:
             return None
-        gen_set, room, load_p, load_q = injections
+        gen_set, room, load_p, load_q = modelled
         self._sim.set_state(obs, new_gen_p=gen_set, new_load_p=load_p, new_load_q=load_q)
         if not self._sim.converged:
             return None
@@ -266,11 +275,16 @@ class Screen:
             float(np.sum(load_p)), out, out_pos, np.asarray(counter),
         )  # fmt: skip
 
-    def _injections(self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool) -> tuple | None:
-        """Generator setpoints (forecast plus the next step's actual dispatch), what grid2op lets a redispatch move
-        them to (None: not modelled), and the forecast loads; None when the screen cannot model them. Under a
-        target dispatch the actual one is grid2op's optimiser's: ``next_dispatch``."""
+    def _injections(
+        self, obs: Any, next_dispatch: np.ndarray | None, approximate: bool, injections: tuple | None = None
+    ) -> tuple | None:
+        """Generator setpoints (forecast, or ``injections``' schedules, plus the next step's actual dispatch), what
+        grid2op lets a redispatch move them to (None: not modelled), and the forecast loads (or ``injections``');
+        None when the screen cannot model them. Under a target dispatch the actual one is grid2op's optimiser's:
+        ``next_dispatch``."""
         gen_p, gen_v, load_p, load_q = obs.get_forecasted_inj()
+        if injections is not None:
+            gen_p, load_p, load_q = injections
         if not np.allclose(gen_v, obs.gen_v, rtol=1e-5, atol=1e-3):
             _warn_once("a forecast changes generator voltage setpoints, which the screen does not model")
             return None

@@ -6,10 +6,12 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import MODELS, env
+from helpers import MODELS, ROOT, env
 
+from benchmarks import outlook_error
 from submission import screen as screen_module
 from submission.loader import load_agent
+from submission.pipeline import OUTLOOK_DAY, OUTLOOK_STEPS, day_ahead
 from submission.rules import reverts, table_candidates, table_label
 from submission.screen import ScreenResult
 
@@ -147,6 +149,50 @@ def test_loss_topology_gain_plays_the_topology_that_lowers_the_losses_on_a_quiet
     )  # among the lowest-loss rows confirmed
 
 
+def test_loss_topology_gain_on_a_loaded_quiet_step_plays_only_a_move_that_holds_on_the_outlook():
+    e = env(CASE14)
+    e.set_id(0)
+    history = [e.reset(seed=10004)]
+    for _ in range(OUTLOOK_DAY):  # do-nothing's trajectory: every step quiet and above revert_rho
+        history.append(e.step(e.action_space({}))[0])
+    assert min(float(o.rho.max()) for o in history) > 0.5
+    loaded = {"screen": True, "rho_threshold": 5.0, "revert_rho": 0.5, "loss_topology_gain": 0.0}
+    now = history[OUTLOOK_DAY]
+
+    def played(halve=False):
+        agent = load_agent(e.action_space, MODELS / CASE14, loaded)
+        agent.reset(history[0])
+        for obs in history[:OUTLOOK_DAY]:
+            agent.act(obs, 0.0, False)
+        assert {r["label"] for r in agent.step_records} == {"do-nothing"}  # less than a day seen: no outlook
+        if halve:  # a day before, the injections of the outlook's steps were half what they were
+            for ahead in OUTLOOK_STEPS:
+                agent.pipeline.history[ahead] = tuple(x / 2 for x in agent.pipeline.history[ahead])
+        agent.act(now, 0.0, False)
+        return agent, agent.step_records[-1]["label"]
+
+    def outlook(halve=False):  # the same steps ahead from the observations themselves
+        seen = [(o.gen_p - o.actual_dispatch, o.load_p, o.load_q) for o in history]
+        for ahead in OUTLOOK_STEPS:
+            then = [x / 2 if halve else x for x in seen[ahead]]
+            gen, p, q = (x + t - b for x, t, b in zip(seen[OUTLOOK_DAY], then, seen[0], strict=True))
+            yield np.clip(gen, 0.0, e.action_space.gen_pmax), p, q
+
+    def holds(agent, label, halve=False):
+        action = agent.table[int(label.split(":")[1])]
+        rows = [agent.screen.score(now, [e.action_space({}), action], injections=i) for i in outlook(halve)]
+        risk = np.array([r.risk for r in rows])
+        losses = np.array([r.losses for r in rows]).sum(axis=0)
+        return bool(np.all(risk[:, 1] <= risk[:, 0] + 1e-3) and losses[1] < losses[0])
+
+    agent, move = played()
+    assert move.startswith("table:") and holds(agent, move)
+    assert agent.pipeline.outlook(now)[0][1] == pytest.approx(next(outlook())[1])
+    doctored, other = played(halve=True)
+    assert not holds(doctored, move, halve=True)  # the same move fails the doctored outlook: another is played
+    assert other != move and other.startswith("table:") and holds(doctored, other, halve=True)
+
+
 def test_revert_loss_margin_keeps_a_topology_while_reverting_it_would_raise_the_losses():
     e = env(CASE14)
     quiet = {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0}
@@ -241,3 +287,15 @@ def test_each_episode_screens_on_a_new_simulator():
     assert used.screen._sim is not earlier
     assert np.isfinite(results[0]).sum() > len(actions) // 2
     np.testing.assert_array_equal(results[0], results[1])
+
+
+def test_the_outlook_benchmark_scores_persistence_and_the_outlook_on_a_committed_week(capsys):
+    week = ROOT / "data" / "generated" / "track2_x1_week"
+    errors = outlook_error.week_errors(next(w for w in (week / "chronics").iterdir() if w.is_dir()))
+    assert set(errors) == {(what, a) for what in ("generation", "load") for a in OUTLOOK_STEPS}
+    assert all(0.0 < kept < 1.0 and 0.0 < outlook < 1.0 for kept, outlook in errors.values())
+    assert errors["load", max(OUTLOOK_STEPS)][1] < errors["load", max(OUTLOOK_STEPS)][0]  # a day's shape helps
+    assert outlook_error.main([str(week)]) == 0 and "persistence" in capsys.readouterr().out
+    now, before, then = (np.array([5.0, 1.0]),) * 3, (np.array([4.0, 2.0]),) * 3, (np.array([9.0, 0.0]),) * 3
+    gen, load_p, _ = day_ahead(now, before, then, np.array([8.0, 8.0]))
+    assert gen.tolist() == [8.0, 0.0] and load_p.tolist() == [10.0, -1.0]  # schedules within [0, pmax] only
