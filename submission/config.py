@@ -123,12 +123,6 @@ SCHEMA: dict[str, Key] = {
         "guard: a line's limit min(guard_limit, this + how far the top-K topologies absorb its loss); each shift "
         "weighed by its own flows' attack odds, a ramp kept from the limits",
     ),
-    "guard_outlook": Key(
-        None,
-        _integer(1, 288, none=True),
-        "guard: losses also priced up to this many steps ahead (a third, two thirds, all), on the injections "
-        "extrapolated from the last hour's trend",
-    ),
     "guard_rho": Key(0.9, _number(0.0, 10.0), "guard shifts keep the grid's own max rho below this"),
     "guard_gain": Key(0.001, _number(0.0, 10.0), "guard shifts lower the expected post-attack excess by at least this"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),

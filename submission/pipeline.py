@@ -42,7 +42,6 @@ class Settings:
     guard_rho: float
     guard_gain: float
     guard_remedy: float | None
-    guard_outlook: int | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -55,7 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("guard_outlook", int),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -87,8 +86,6 @@ OUTLOOK_STEPS = (12, 24, 36)
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
 GUARD_TOLERANCE = 1e-3
-#: the guard's outlook (config ``guard_outlook``) continues each injection's change over this many past steps
-TREND_STEPS = 12
 #: a line's remedy gain (config ``guard_remedy``) is measured again after this many steps, or when the topology or
 #: the line status changes
 REMEDY_STEPS = 12
@@ -324,16 +321,6 @@ class Pipeline:
         if not supported.any():
             return None
         cont = np.where(np.isinf(result.contingency_risk), risk.GAME_OVER_CONTINGENCY, result.contingency_risk)
-        for injections in self.trend(step.obs):
-            if self._rows_spent():
-                break
-            ahead = self.scorer.screen.score(
-                step.obs, actions, None, [int(x) for x in lines], next_dispatch=step.next_dispatch,
-                approximate_redispatch=True, injections=injections,
-            )  # fmt: skip
-            self._count(int(ahead.n_rows))
-            later = np.where(np.isinf(ahead.contingency_risk), risk.GAME_OVER_CONTINGENCY, ahead.contingency_risk)
-            cont = np.where(np.asarray(ahead.supported, dtype=bool)[:, None], np.fmax(cont, later), cont)
         own = np.where(supported, np.asarray(result.risk, dtype=np.float64), np.nan)
         limits = np.full(len(lines), self.settings.guard_limit) if limits is None else limits
         weights = np.tile(odds, (len(actions), 1))
@@ -342,22 +329,6 @@ class Pipeline:
             row_odds = self.watch.opponent.row_odds(result.rho, odds_of[0])[:, odds_of[1]]
             weights[modelled] = row_odds[modelled]
         return cont, np.where(supported, self._excess(cont, weights, limits), np.inf), own, weights
-
-    def trend(self, obs: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """With ``guard_outlook`` H, the guard's outlook: the injections (generator schedules, load p, load q)
-        expected H/3, 2H/3 and H steps ahead, each one's change over the last :data:`TREND_STEPS` steps continued at
-        the same rate (schedules kept within [0, pmax], load p at or above 0). Empty without the key or until the
-        agent has seen those steps (its own history: never the chronics' future)."""
-        horizon, now, seen = self.settings.guard_outlook, int(obs.current_step), self.history
-        if horizon is None or now not in seen or now - TREND_STEPS not in seen:
-            return []
-        (gen0, p0, q0), (gen1, p1, q1) = seen[now - TREND_STEPS], seen[now]
-        ahead = []
-        for h in sorted({max(1, round(horizon * f)) for f in (1 / 3, 2 / 3, 1.0)}):
-            rate = h / TREND_STEPS
-            gen = np.clip(gen1 + (gen1 - gen0) * rate, 0.0, self.space.gen_pmax)
-            ahead.append((gen, np.clip(p1 + (p1 - p0) * rate, 0.0, None), q1 + (q1 - q0) * rate))
-        return ahead
 
     def _excess(self, cont: np.ndarray, odds: np.ndarray, limits: np.ndarray) -> np.ndarray:
         """Per row of ``cont`` (max rho after each loss), the odds-weighted excess over each line's limit

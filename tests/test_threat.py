@@ -8,7 +8,7 @@ import pytest
 from helpers import MODELS, env
 
 from submission.loader import load_agent
-from submission.pipeline import GUARD_BAND, REMEDY_STEPS, TREND_STEPS
+from submission.pipeline import GUARD_BAND, REMEDY_STEPS
 from submission.policy import top_k
 from submission.redispatch import shifts as redispatch_shifts
 from submission.search import SearchResult
@@ -227,64 +227,3 @@ def test_guard_remedy_weighs_each_shift_by_the_odds_of_its_own_flows():
     assert np.allclose(excess[modelled], (np.clip(cont - 1.4, 0, None) * weights)[modelled].sum(axis=1))
     fixed = pipeline._contingency_excess(step, shifts, lines, odds)  # without odds_of: today's odds for every row
     assert np.allclose(fixed[3], odds)
-
-
-def test_guard_outlook_continues_the_last_hours_trend_from_the_agents_own_history():
-    agent, obs = guarded_agent(guard_limit=1.4, guard_remedy=1.05, guard_outlook=36)
-    e, pipeline = env(TRACK1), agent.pipeline
-    e.reset(seed=0, options={"time serie id": 1})
-    seen = []
-    for t in range(TREND_STEPS + 1):
-        if t:
-            obs = e.step(e.action_space({}))[0]
-        pipeline.begin(obs)
-        seen.append((obs.gen_p - obs.actual_dispatch, obs.load_p, obs.load_q))
-        assert (pipeline.trend(obs) == []) == (t < TREND_STEPS)  # less than an hour seen: no outlook
-    ahead = pipeline.trend(obs)
-    assert len(ahead) == 3
-    pmax = np.asarray(obs.gen_pmax, dtype=np.float64)
-    for h, (gen, load_p, load_q) in zip((12, 24, 36), ahead, strict=True):
-        rate = h / TREND_STEPS
-        (g0, p0, q0), (g1, p1, q1) = seen[0], seen[-1]
-        assert np.allclose(gen, np.clip(g1 + (g1 - g0) * rate, 0.0, pmax))
-        assert np.allclose(load_p, np.clip(p1 + (p1 - p0) * rate, 0.0, None)) and np.allclose(
-            load_q, q1 + (q1 - q0) * rate
-        )
-        assert np.all(gen >= 0.0) and np.all(gen <= pmax)
-    pipeline.reset()  # a new episode forgets what it saw
-    assert pipeline.trend(obs) == []
-
-
-def test_guard_outlook_prices_each_loss_at_its_worst_step_ahead_and_counts_the_rows():
-    agent, obs = guarded_agent(guard_limit=1.4, guard_remedy=1.05, guard_outlook=36)
-    e, pipeline = env(TRACK1), agent.pipeline
-    e.reset(seed=0, options={"time serie id": 1})
-    for _ in range(TREND_STEPS):
-        pipeline.begin(obs)
-        obs = e.step(e.action_space({}))[0]
-    step = pipeline.begin(obs)
-    lines, odds = agent.watch.opponent.odds(obs)
-    actions = [
-        agent.do_nothing,
-        *(
-            a
-            for _, a, _ in list(
-                redispatch_shifts(obs, agent.action_space, SearchResult(agent.do_nothing, "guard", np.inf, 0))
-            )[:5]
-        ),
-    ]
-    rows = pipeline.n_screened
-    cont = pipeline._contingency_excess(step, actions, lines, odds)[0]
-    spent = pipeline.n_screened - rows
-    kw = dict(next_dispatch=step.next_dispatch, approximate_redispatch=True)
-    now = agent.screen.score(obs, actions, None, [int(x) for x in lines], **kw)
-    later = [
-        agent.screen.score(obs, actions, None, [int(x) for x in lines], injections=i, **kw) for i in pipeline.trend(obs)
-    ]
-    assert spent == now.n_rows + sum(r.n_rows for r in later)  # the outlook's rows count in the work budget
-    expect = now.contingency_risk
-    for r in later:  # a row a later step cannot model keeps what the earlier steps said
-        expect = np.where(np.asarray(r.supported)[:, None], np.fmax(expect, r.contingency_risk), expect)
-    cap = lambda x: np.minimum(np.nan_to_num(x, nan=-1.0), 100.0)  # noqa: E731 (game over: inf here, a constant there)
-    assert np.allclose(cap(cont), cap(expect))
-    assert np.any(expect > now.contingency_risk + 1e-3)  # the trend ahead loads some loss more than t+1 does
