@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     plain = make_agent(env, args.submission) if args.baseline else None
     if plain is not None:
         plain.evaluate.budget.max_ms = None
-    n = len(getattr(env.chronics_handler.real_data, "subpaths", [None]))
+    n = len(env.chronics_handler.available_chronics())  # as evaluation/scoring.py counts the scenarios
     for i, seed in enumerate(args.seeds):
         scenario = args.scenario if args.scenario is not None else i % n
         row = {"seed": seed, "scenario": scenario, "knows": args.knows, "steps": play(env, oracle, seed, scenario)}

@@ -180,8 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    for out, report in zip(args.json or (), reports if args.json else (), strict=True):
-        Path(out).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    if args.json:
+        for out, report in zip(args.json, reports, strict=True):
+            Path(out).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     if args.plot:
         from .plots import write_summary
 
