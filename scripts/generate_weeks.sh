@@ -17,6 +17,8 @@
 #   validation7: generator seed 26000, 50 more, one every 7 days from Tuesday 2012-01-10 (to 12-18); not in 'all'.
 #               validation3 to 7 have each been used for one track-2 choice (docs/scenarios.md)
 #   validation8: generator seed 27000, 50 more, one every 7 days from Thursday 2012-01-12 (to 12-20); not in 'all':
+#               used once, for F's second look
+#   validation9: generator seed 28000, 50 more, one every 7 days from Tuesday 2012-01-03 (to 12-11); not in 'all':
 #               fresh weeks for the next track-2 choice
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
@@ -34,6 +36,7 @@ runs=(
   "validation6 --seed 25000 --start 2012-01-08 --weeks 50 --every 7"
   "validation7 --seed 26000 --start 2012-01-10 --weeks 50 --every 7"
   "validation8 --seed 27000 --start 2012-01-12 --weeks 50 --every 7"
+  "validation9 --seed 28000 --start 2012-01-03 --weeks 50 --every 7"
 )
 sets=(all)
 for run in "${runs[@]}"; do
