@@ -129,12 +129,6 @@ SCHEMA: dict[str, Key] = {
         "guard: a line's limit min(guard_limit, this + how far the top-K topologies absorb its loss); each shift "
         "weighed by its own flows' attack odds, a ramp kept from the limits",
     ),
-    "guard_dominance": Key(
-        False,
-        _boolean,
-        "guard, before the episode's first attack: no shift may raise the odds of a draw the grid does not survive "
-        "while the same draw on do-nothing's posture takes a line do-nothing survives",
-    ),
     "guard_rho": Key(0.9, _number(0.0, 10.0), "guard shifts keep the grid's own max rho below this"),
     "guard_gain": Key(0.001, _number(0.0, 10.0), "guard shifts lower the expected post-attack excess by at least this"),
     "max_simulate_per_step": Key(None, _integer(1, 100_000, none=True), "obs.simulate calls per step at most"),

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from . import redispatch, risk, rules, threat
+from . import redispatch, risk, rules
 from .policy import top_k
 from .scorer import Candidate, Scored
 from .search import Confirmed, Evaluator, SearchResult, confirm
@@ -43,7 +43,6 @@ class Settings:
     guard_gain: float
     guard_remedy: float | None
     catchup_rho: float | None
-    guard_dominance: bool
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -56,7 +55,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("catchup_rho", float), bool(config["guard_dominance"]),
+            maybe("guard_remedy", float), maybe("catchup_rho", float),
         )  # fmt: skip
 
 
@@ -159,8 +158,6 @@ class Pipeline:
             next_dispatch = None if last is None else np.asarray(last.actual_dispatch, dtype=np.float64)
         scored = self._score(obs, dn, due, next_dispatch)
         maint, value, rho = float(scored.maint[0]), float(scored.risk[0]), np.asarray(obs.rho, dtype=np.float64)
-        lost = np.asarray(obs.time_next_maintenance) == 0  # do-nothing never reconnects a maintained line
-        self.dn_lost = lost if self.dn_lost is None or self.dn_lost.shape != lost.shape else self.dn_lost | lost
         if s.catchup_rho is not None:
             self._follow_do_nothing(obs, float(scored.losses[0]), value, next_dispatch)
         quiet = bool(np.isfinite(value) and np.isfinite(maint) and np.all(np.isfinite(rho)))
@@ -189,6 +186,8 @@ class Pipeline:
         for the steps allowed in a row, or above the hard one), or the screen cannot model it, :attr:`dn_overloaded`
         holds for the rest of the episode: do-nothing's own week is in danger, and the ledger no longer says what
         the score pays."""
+        lost = np.asarray(obs.time_next_maintenance) == 0
+        self.dn_lost = lost if self.dn_lost is None or self.dn_lost.shape != lost.shape else self.dn_lost | lost
         screen = getattr(self.scorer, "screen", None)
         if self.dn_overloaded or screen is None:
             return
@@ -274,21 +273,15 @@ class Pipeline:
             return None
         if not self._excess(base[0], base[3], limits)[0] > 0:
             return None
-        attack_lines, watched = lines, base[0][0] > limits - GUARD_BAND
-        draw = self._dn_draw(step, lines) if s.guard_dominance and self.watch.attacked_window < 0 else None
-        cap = math.inf if draw is None else float(threat.draw_harm(base[3][:1], base[0][:1] > limits, *draw)[0])
+        watched = base[0][0] > limits - GUARD_BAND
         odds_of = None if odds_of is None else (lines, watched)
         lines, odds, before, limits = lines[watched], odds[watched], base[0][:, watched], limits[watched]
         target = self._excess(before, base[3][:, watched], limits)[0] - s.guard_gain
         ceiling = np.maximum(before[0], limits) + GUARD_TOLERANCE
 
-        def qualifies(scored: tuple[np.ndarray, ...], actions: list) -> np.ndarray:
+        def qualifies(scored: tuple[np.ndarray, ...]) -> np.ndarray:
             cont, _, own, _ = scored
-            fine = np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
-            if draw is not None and fine.any():  # no more of the draws lost where do-nothing survives its own
-                harm = self._draw_harm(step, actions, cont > limits, attack_lines, watched, draw)
-                fine &= (harm <= cap + 1e-9) if harm is not None else False
-            return fine
+            return np.isfinite(own) & (own < s.guard_rho) & np.all(cont <= ceiling, axis=1)
 
         dn = SearchResult(self.do_nothing, "guard", math.inf, 0)
         held = np.asarray(obs.target_dispatch, dtype=np.float64)
@@ -300,7 +293,7 @@ class Pipeline:
         single = self._contingency_excess(step, [a for _, a, _ in shifts], lines, odds, limits, odds_of)
         if single is None:
             return None
-        ranks = np.where(qualifies(single, [a for _, a, _ in shifts]) & (single[1] <= target), single[1], np.inf)
+        ranks = np.where(qualifies(single) & (single[1] <= target), single[1], np.inf)
         if not np.isfinite(ranks).any():
             return None
         best = shifts[int(np.argmin(ranks))]
@@ -308,50 +301,11 @@ class Pipeline:
         combined = self._contingency_excess(step, [a for _, a in options], lines, odds, limits, odds_of)
         if combined is None:
             return None
-        fine = qualifies(combined, [a for _, a in options])
+        fine = qualifies(combined)
         pick = int(np.argmin(np.where(fine, combined[1], np.inf)))
         if not fine[pick]:
             return None
         return self._confirm_all(step, [Candidate(*options[pick])], s.guard_rho)
-
-    def _dn_draw(self, step: Step, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """(the opponent's odds of each of ``lines`` on do-nothing's posture, whether do-nothing survives losing
-        each): its posture (:func:`~submission.rules.do_nothing_posture`, the dispatch held back to 0) screened
-        with each loss, a loss that leaves a line above the protections' soft threshold or ends the game counted as
-        not survived (do-nothing corrects nothing). None when the screen cannot model it or the rows are spent."""
-        screen = getattr(self.scorer, "screen", None)
-        if screen is None or self._rows_spent() or self.dn_lost is None:
-            return None
-        posture = rules.do_nothing_posture(step.obs, self.space, self.dn_lost, dispatch=True) or self.do_nothing
-        result = screen.score(
-            step.obs, [posture], None, [int(x) for x in lines], next_dispatch=step.next_dispatch,
-            approximate_redispatch=True,
-        )  # fmt: skip
-        self._count(int(result.n_rows))
-        if result.rho is None or not bool(result.supported[0]) or not np.isfinite(result.rho[0]).any():
-            return None
-        soft = (screen.protections or (1.0,))[0]
-        cont = np.asarray(result.contingency_risk[0], dtype=np.float64)
-        return self.watch.opponent.row_odds(result.rho[:1], lines)[0], np.isinf(cont) | (cont > soft)
-
-    def _draw_harm(
-        self, step: Step, actions: list, deadly: np.ndarray, lines: np.ndarray, watched: np.ndarray, dn: tuple
-    ) -> np.ndarray | None:
-        """Per action, :func:`~submission.threat.draw_harm` against do-nothing's draw ``dn`` (:meth:`_dn_draw`):
-        each action's own odds over the connected attack ``lines`` (its screened flows), ``deadly`` (actions x the
-        ``watched`` lines: a loss above its limit) the losses it does not survive. None: the rows are spent."""
-        if self._rows_spent():
-            return None
-        result = self.scorer.screen.score(
-            step.obs, actions, None, (), next_dispatch=step.next_dispatch, approximate_redispatch=True
-        )  # fmt: skip
-        self._count(int(result.n_rows))
-        if result.rho is None:
-            return None
-        dead = np.zeros((len(actions), lines.size), dtype=bool)
-        dead[:, watched] = deadly
-        harm = threat.draw_harm(self.watch.opponent.row_odds(result.rho, lines), dead, *dn)
-        return np.where(np.isfinite(result.rho).any(axis=1), harm, np.nan)
 
     def _limits(self, step: Step, lines: np.ndarray, losses: np.ndarray) -> np.ndarray | None:
         """Per attack line of ``lines``, the max rho after its loss above which the guard counts an excess:

@@ -111,15 +111,13 @@ def reverts(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
     return result
 
 
-def do_nothing_posture(obs: Any, action_space: Any, lost: np.ndarray, dispatch: bool = False) -> Any | None:
+def do_nothing_posture(obs: Any, action_space: Any, lost: np.ndarray) -> Any | None:
     """The action that takes the grid to the posture do-nothing would hold now: every element on busbar 2 moved to
-    busbar 1, the connected lines of ``lost`` (a mask: lines do-nothing has lost) out and, with ``dispatch``, the
-    target dispatch held back to 0; None when the grid is there. It changes many substations at once: for the
-    screen, never to be played."""
+    busbar 1 and the connected lines of ``lost`` (a mask: lines do-nothing has lost) out; None when the grid is
+    there. It changes many substations at once: for the screen, never to be played."""
     topo, status = np.asarray(obs.topo_vect), np.asarray(obs.line_status, dtype=bool)
     cut = np.asarray(lost, dtype=bool) & status
-    held = np.asarray(obs.target_dispatch, dtype=np.float64) if dispatch else np.zeros(0)
-    if not (topo > 1).any() and not cut.any() and not np.any(held != 0.0):
+    if not (topo > 1).any() and not cut.any():
         return None
     cls = type(action_space)
     ends = np.zeros(topo.size, dtype=bool)
@@ -127,8 +125,6 @@ def do_nothing_posture(obs: Any, action_space: Any, lost: np.ndarray, dispatch: 
     change: dict[str, Any] = {"set_bus": np.where((topo > 1) & ~ends, 1, 0).astype(int)}  # busbar 1 stays as is
     if cut.any():
         change["set_line_status"] = [(int(line), -1) for line in np.flatnonzero(cut)]
-    if np.any(held != 0.0):
-        change["redispatch"] = [(int(g), -float(held[g])) for g in np.flatnonzero(held)]
     return action_space(change)
 
 

@@ -70,32 +70,6 @@ class Opponent:
         return np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
 
 
-def draw_harm(odds: np.ndarray, deadly: np.ndarray, dn_odds: np.ndarray, dn_deadly: np.ndarray) -> np.ndarray:
-    """Per row of ``odds`` (rows x the connected attack lines, in the opponent's order; ``deadly``: which of them
-    the row does not survive losing), the probability of an attack draw that takes a line the row does not survive
-    while the same draw on do-nothing's flows (``dn_odds``, ``dn_deadly``: one vector each, same lines) takes a line
-    do-nothing survives. The opponent draws one uniform number against the cumulative odds (numpy's ``choice``),
-    the same number for both players at the same step; a row without odds (flows not modelled) gets NaN."""
-    rows, dead = np.atleast_2d(np.asarray(odds, dtype=np.float64)), np.atleast_2d(np.asarray(deadly, dtype=bool))
-    dn_edges = np.cumsum(dn_odds)
-    out = np.full(rows.shape[0], np.nan)
-    if dn_edges.size == 0 or not dn_edges[-1] > 0:
-        return out
-    dn_edges = dn_edges / dn_edges[-1]
-    last = rows.shape[1] - 1
-    for r, (p, d) in enumerate(zip(rows, dead, strict=True)):
-        edges = np.cumsum(p)
-        if edges.size == 0 or not edges[-1] > 0:
-            continue
-        edges = edges / edges[-1]
-        cuts = np.unique(np.concatenate([[0.0], edges, dn_edges]).clip(0.0, 1.0))
-        middle, width = (cuts[:-1] + cuts[1:]) / 2, np.diff(cuts)
-        mine = np.searchsorted(edges, middle, side="right").clip(max=last)
-        theirs = np.searchsorted(dn_edges, middle, side="right").clip(max=last)
-        out[r] = float(width[d[mine] & ~np.asarray(dn_deadly, dtype=bool)[theirs]].sum())
-    return out
-
-
 class Watch:
     """Follows one episode, one observation a step: whether the current window's attack has come yet."""
 

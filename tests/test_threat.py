@@ -12,7 +12,7 @@ from submission.pipeline import GUARD_BAND, REMEDY_STEPS
 from submission.policy import top_k
 from submission.redispatch import shifts as redispatch_shifts
 from submission.search import SearchResult
-from submission.threat import Opponent, Watch, draw_harm
+from submission.threat import Opponent, Watch
 
 TRACK1 = "l2rpn_neurips_2020_track1"
 
@@ -227,21 +227,3 @@ def test_guard_remedy_weighs_each_shift_by_the_odds_of_its_own_flows():
     assert np.allclose(excess[modelled], (np.clip(cont - 1.4, 0, None) * weights)[modelled].sum(axis=1))
     fixed = pipeline._contingency_excess(step, shifts, lines, odds)  # without odds_of: today's odds for every row
     assert np.allclose(fixed[3], odds)
-
-
-def test_draw_harm_is_the_odds_of_a_draw_lost_where_do_nothing_survives_the_same_draw():
-    same = draw_harm([[0.5, 0.5]], [[False, True]], np.array([0.5, 0.5]), np.array([False, True]))
-    assert same[0] == pytest.approx(0.0)
-    assert draw_harm([[0.5, 0.5]], [[False, True]], np.array([0.5, 0.5]), np.zeros(2, bool))[0] == pytest.approx(0.5)
-    moved = draw_harm([[0.3, 0.7], [0.6, 0.4]], [[False, True]] * 2, np.array([0.5, 0.5]), np.array([False, True]))
-    assert moved == pytest.approx([0.2, 0.0])  # the lost line's odds grow onto draws do-nothing survives, or shrink
-    assert np.isnan(draw_harm([[0.0, 0.0]], [[True, True]], np.array([0.5, 0.5]), np.zeros(2, bool))[0])
-    rng = np.random.default_rng(3)
-    mine, theirs = rng.dirichlet(np.ones(6)), rng.dirichlet(np.ones(6))
-    dead, dn_dead = rng.random(6) < 0.4, rng.random(6) < 0.4
-    lost = []
-    for seed in range(4000):  # the opponent's own draw: one RandomState, seeded alike for both players
-        a = np.random.RandomState(seed).choice(6, p=mine)
-        b = np.random.RandomState(seed).choice(6, p=theirs)
-        lost.append(dead[a] and not dn_dead[b])
-    assert draw_harm([mine], [dead], theirs, dn_dead)[0] == pytest.approx(np.mean(lost), abs=0.02)
