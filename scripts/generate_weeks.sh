@@ -19,7 +19,7 @@
 #   validation8: generator seed 27000, 50 more, one every 7 days from Thursday 2012-01-12 (to 12-20); not in 'all':
 #               used once, for F's second look
 #   validation9: generator seed 28000, 50 more, one every 7 days from Tuesday 2012-01-03 (to 12-11); not in 'all':
-#               fresh weeks for the next track-2 choice
+#               used once, for catchup_rho (49 starts are validation7's, with other draws)
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

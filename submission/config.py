@@ -109,12 +109,6 @@ SCHEMA: dict[str, Key] = {
         "screen on, quiet step: play a top-K topology lowering losses >= this (MW); at or above revert_rho, also a "
         "revert, and max rho must not rise, next step nor on the outlook of the next hours",
     ),
-    "catchup_rho": Key(
-        None,
-        _number(0.0, 10.0, none=True),
-        "loss_topology_gain set, quiet step, the agent's losses so far above do-nothing's posture's (never above 1.0 "
-        "max rho): a loss-lowering move may take max rho up to this, next step and on the outlook",
-    ),
     "shift_confirm": Key(
         None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
     ),

@@ -42,7 +42,6 @@ class Settings:
     guard_rho: float
     guard_gain: float
     guard_remedy: float | None
-    catchup_rho: float | None
 
     @classmethod
     def from_config(cls, config: dict, table_size: int) -> Settings:
@@ -55,7 +54,7 @@ class Settings:
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
-            maybe("guard_remedy", float), maybe("catchup_rho", float),
+            maybe("guard_remedy", float),
         )  # fmt: skip
 
 
@@ -137,11 +136,6 @@ class Pipeline:
         """Start of an episode: forget the last step's generator schedule and the injections seen."""
         self.n_screened, self.schedule = 0, None
         self.history: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        # do-nothing's posture (with ``catchup_rho``): the lines it has lost, what the agent's own postures' screened
-        # losses cost above it so far (MW times the step's marginal cost, summed over steps: the score's terms), its
-        # steps overloaded in a row, and whether its protections would have tripped a line by now
-        self.dn_lost: np.ndarray | None = None
-        self.ledger, self.dn_over, self.dn_overloaded = 0.0, 0, False
 
     # -- the step's state -------------------------------------------------------------------------------------------
     def begin(self, obs: Any) -> Step:
@@ -158,8 +152,6 @@ class Pipeline:
             next_dispatch = None if last is None else np.asarray(last.actual_dispatch, dtype=np.float64)
         scored = self._score(obs, dn, due, next_dispatch)
         maint, value, rho = float(scored.maint[0]), float(scored.risk[0]), np.asarray(obs.rho, dtype=np.float64)
-        if s.catchup_rho is not None:
-            self._follow_do_nothing(obs, float(scored.losses[0]), value, next_dispatch)
         quiet = bool(np.isfinite(value) and np.isfinite(maint) and np.all(np.isfinite(rho)))
         quiet = quiet and rho.max(initial=0.0) < s.rho_threshold and value < s.rho_threshold
         if simulated is not None:
@@ -176,44 +168,6 @@ class Pipeline:
         self.history[now] = (schedule, np.asarray(obs.load_p, np.float64), np.asarray(obs.load_q, np.float64))
         self.history.pop(now - OUTLOOK_DAY - 1, None)
         return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move, value)
-
-    def _follow_do_nothing(self, obs: Any, losses: float, value: float, next_dispatch: np.ndarray | None) -> None:
-        """Add to :attr:`ledger` how far the agent's screened losses (``losses``; ``value``: its screened max rho)
-        are above those of do-nothing's posture on the same injections, priced at the step's marginal cost (the most
-        expensive generator producing, as ``ScoreL2RPN2020`` prices losses): every connected element on busbar 1, and
-        the lines that have been in maintenance this episode out (do-nothing never reconnects them). Once that
-        posture's screened max rho would have tripped a line under the env's protections (above the soft threshold
-        for the steps allowed in a row, or above the hard one), or the screen cannot model it, :attr:`dn_overloaded`
-        holds for the rest of the episode: do-nothing's own week is in danger, and the ledger no longer says what
-        the score pays."""
-        lost = np.asarray(obs.time_next_maintenance) == 0
-        self.dn_lost = lost if self.dn_lost is None or self.dn_lost.shape != lost.shape else self.dn_lost | lost
-        screen = getattr(self.scorer, "screen", None)
-        if self.dn_overloaded or screen is None:
-            return
-        posture = rules.do_nothing_posture(obs, self.space, self.dn_lost)
-        dn_losses, dn_value = losses, value
-        if posture is not None:
-            if self._rows_spent():
-                return
-            result = screen.score(obs, [posture], next_dispatch=next_dispatch)
-            self._count(int(result.n_rows))
-            supported = bool(result.supported[0])
-            dn_losses = float(result.losses[0]) if supported else math.nan
-            dn_value = float(result.risk[0]) if supported else math.nan
-        soft, hard, allowed = screen.protections or (math.inf, math.inf, 0)
-        self.dn_over = self.dn_over + 1 if dn_value > soft else 0
-        if not math.isfinite(dn_value) or dn_value > hard or (allowed and self.dn_over >= allowed):
-            self.dn_overloaded = True
-        elif math.isfinite(losses) and math.isfinite(dn_losses):
-            producing = np.asarray(obs.gen_p, dtype=np.float64) > 0.0
-            cost = np.asarray(type(obs).gen_cost_per_MW, dtype=np.float64)[producing]
-            self.ledger += (losses - dn_losses) * float(cost.max(initial=0.0))
-
-    def behind(self) -> bool:
-        """Whether the agent's postures have cost more losses than do-nothing's so far, while do-nothing's own
-        posture was never overloaded (``catchup_rho``: the loss-lowering moves may then load the grid more)."""
-        return self.settings.catchup_rho is not None and not self.dn_overloaded and self.ledger > 0.0
 
     # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
     def quiet_step(self, step: Step) -> SearchResult | None:
@@ -237,9 +191,6 @@ class Pipeline:
                 found = self._lower_losses(step)
         elif found is None and s.loss_topology_gain is not None and np.isfinite(step.losses + step.risk):
             found = self._lower_losses(step, ceiling=step.risk)
-        catchup = s.catchup_rho is not None and s.loss_topology_gain is not None and self.behind()
-        if found is None and catchup and np.isfinite(step.losses + step.risk) and step.risk < s.catchup_rho:
-            found = self._lower_losses(step, ceiling=s.catchup_rho, floor=s.catchup_rho)
         return found
 
     def _guard(self, step: Step) -> SearchResult | None:
@@ -398,14 +349,13 @@ class Pipeline:
 
         return self._confirm_all(step, reverts, self.settings.revert_rho, keep)
 
-    def _lower_losses(self, step: Step, ceiling: float | None = None, floor: float = 0.0) -> SearchResult | None:
+    def _lower_losses(self, step: Step, ceiling: float | None = None) -> SearchResult | None:
         """Among the policy's top-K, the table topologies whose screened losses are below do-nothing's by
         ``loss_topology_gain`` MW or more and whose screened risk stays below the revert threshold; the ``confirm``
         lowest-loss of them confirmed, the best played below the revert threshold (the score pays for losses).
         With a ``ceiling`` (a quiet step at or above the revert threshold: do-nothing's screened risk), the reverts
         compete too, and a move must not raise max rho: screened at most the ceiling, simulated below it plus
-        :data:`LOSS_TOLERANCE`; and it must hold over the next hours (:meth:`_holds_ahead`, with ``floor``). While
-        the agent is :meth:`behind` do-nothing's losses, the ceiling and the floor are ``catchup_rho``."""
+        :data:`LOSS_TOLERANCE`; and it must hold over the next hours (:meth:`_holds_ahead`)."""
         s, limit = self.settings, step.losses - self.settings.loss_topology_gain
         below = s.revert_rho if ceiling is None else ceiling + LOSS_TOLERANCE
 
@@ -414,7 +364,7 @@ class Pipeline:
             ok = np.isfinite(value) & np.isfinite(losses) & (losses <= limit)
             ok = np.flatnonzero(ok & ((value < s.revert_rho) if ceiling is None else (value <= ceiling)))
             ok = ok[np.argsort(losses[ok], kind="stable")][: s.n_confirm]
-            return ok if ceiling is None else ok[self._holds_ahead(step, [candidates[i] for i in ok], floor)]
+            return ok if ceiling is None else ok[self._holds_ahead(step, [candidates[i] for i in ok])]
 
         candidates = self._table_candidates(step.obs, top_k(self.policy.scores(step.obs), s.k))
         if ceiling is not None and self.outlook(step.obs) is None:
@@ -436,11 +386,10 @@ class Pipeline:
             return None
         return [day_ahead(seen[now], seen[now - OUTLOOK_DAY], t, self.space.gen_pmax) for t in then]
 
-    def _holds_ahead(self, step: Step, candidates: list[Candidate], floor: float = 0.0) -> np.ndarray:
+    def _holds_ahead(self, step: Step, candidates: list[Candidate]) -> np.ndarray:
         """Per candidate, whether it holds on :meth:`outlook`'s injections: at each step ahead its screened max rho
-        at most do-nothing's (or ``floor``, the higher) plus :data:`LOSS_TOLERANCE`, and its screened losses summed
-        over them below do-nothing's. False throughout when the screen cannot model the outlook or the rows are
-        spent."""
+        at most do-nothing's plus :data:`LOSS_TOLERANCE`, and its screened losses summed over them below
+        do-nothing's. False throughout when the screen cannot model the outlook or the rows are spent."""
         screen, outlook = getattr(self.scorer, "screen", None), self.outlook(step.obs)
         holds = np.ones(len(candidates), dtype=bool)
         if not candidates or screen is None or outlook is None:
@@ -456,7 +405,7 @@ class Pipeline:
             value = np.where(result.supported, result.risk, np.nan)
             if not np.isfinite(value[0]):
                 return ~holds
-            holds &= np.isfinite(value[1:]) & (value[1:] <= max(value[0], floor) + LOSS_TOLERANCE)
+            holds &= np.isfinite(value[1:]) & (value[1:] <= value[0] + LOSS_TOLERANCE)
             losses += np.asarray(result.losses, dtype=np.float64)
         return holds & np.isfinite(losses[1:]) & (losses[1:] < losses[0])
 

@@ -111,23 +111,6 @@ def reverts(obs: Any, action_space: Any) -> list[tuple[str, Any]]:
     return result
 
 
-def do_nothing_posture(obs: Any, action_space: Any, lost: np.ndarray) -> Any | None:
-    """The action that takes the grid to the posture do-nothing would hold now: every element on busbar 2 moved to
-    busbar 1 and the connected lines of ``lost`` (a mask: lines do-nothing has lost) out; None when the grid is
-    there. It changes many substations at once: for the screen, never to be played."""
-    topo, status = np.asarray(obs.topo_vect), np.asarray(obs.line_status, dtype=bool)
-    cut = np.asarray(lost, dtype=bool) & status
-    if not (topo > 1).any() and not cut.any():
-        return None
-    cls = type(action_space)
-    ends = np.zeros(topo.size, dtype=bool)
-    ends[np.asarray(cls.line_or_pos_topo_vect)[cut]] = ends[np.asarray(cls.line_ex_pos_topo_vect)[cut]] = True
-    change: dict[str, Any] = {"set_bus": np.where((topo > 1) & ~ends, 1, 0).astype(int)}  # busbar 1 stays as is
-    if cut.any():
-        change["set_line_status"] = [(int(line), -1) for line in np.flatnonzero(cut)]
-    return action_space(change)
-
-
 def prefilter(
     obs: Any, sub: int, target: np.ndarray, where: slice, leaving: np.ndarray | None = None
 ) -> np.ndarray | None:

@@ -73,8 +73,6 @@ class Screen:
         protections = None if p is None or p.NO_OVERFLOW_DISCONNECTION else (
             float(p.SOFT_OVERFLOW_THRESHOLD), float(p.HARD_OVERFLOW_THRESHOLD), int(p.NB_TIMESTEP_OVERFLOW_ALLOWED)
         )  # fmt: skip
-        #: (soft threshold, hard threshold, steps allowed above the soft one) of the env's protections; None: off
-        self.protections = protections
         self._flows = Sweeper(ls, cls, protections)
         self._slack_pos = np.zeros(0, dtype=np.int64)
         self._last_bus, self._known = np.ones(cls.dim_topo, dtype=np.int64), np.zeros(cls.dim_topo, dtype=bool)
