@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks.attack_pairs import screening_agent, start  # noqa: E402
+from benchmarks.attack_pairs import attacks, screening_agent  # noqa: E402
 from evaluation.inputs import UserError, parse_seeds  # noqa: E402
 from submission import risk  # noqa: E402
 from submission.loader import make_agent  # noqa: E402
@@ -107,14 +107,6 @@ def give_oracle(agent: Any, env: Any, ahead: list[int], knows: str) -> None:
     pipeline._contingency_excess = excess
 
 
-def play(env: Any, agent: Any, seed: int, scenario: int) -> int:
-    """The steps the agent survives on the episode."""
-    obs, reward, done = start(env, agent, seed, scenario), 0.0, False
-    while not done:
-        obs, reward, done, _ = env.step(agent.act(obs, reward, done))
-    return int(obs.current_step)
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     env, oracle = screening_agent(args.env, args.submission, args.seeds)
@@ -125,9 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     n = len(env.chronics_handler.available_chronics())  # as evaluation/scoring.py counts the scenarios
     for i, seed in enumerate(args.seeds):
         scenario = args.scenario if args.scenario is not None else i % n
-        row = {"seed": seed, "scenario": scenario, "knows": args.knows, "steps": play(env, oracle, seed, scenario)}
+        steps = attacks(env, oracle, seed, scenario)[0]
+        row = {"seed": seed, "scenario": scenario, "knows": args.knows, "steps": steps}
         if plain is not None:
-            row["without"] = play(env, plain, seed, scenario)
+            row["without"] = attacks(env, plain, seed, scenario)[0]
         print(json.dumps(row), flush=True)
     return 0
 
