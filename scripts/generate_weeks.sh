@@ -20,6 +20,8 @@
 #               used once, for F's second look
 #   validation9: generator seed 28000, 50 more, one every 7 days from Tuesday 2012-01-03 (to 12-11); not in 'all':
 #               used once, for catchup_rho (49 starts are validation7's, with other draws)
+#   validation10: generator seed 29000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'
+#               (every start is validation5's, with other draws: each weekday has been used once)
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -37,6 +39,7 @@ runs=(
   "validation7 --seed 26000 --start 2012-01-10 --weeks 50 --every 7"
   "validation8 --seed 27000 --start 2012-01-12 --weeks 50 --every 7"
   "validation9 --seed 28000 --start 2012-01-03 --weeks 50 --every 7"
+  "validation10 --seed 29000 --start 2012-01-07 --weeks 50 --every 7"
 )
 sets=(all)
 for run in "${runs[@]}"; do
