@@ -21,12 +21,14 @@
 #   validation9: generator seed 28000, 50 more, one every 7 days from Tuesday 2012-01-03 (to 12-11); not in 'all':
 #               used once, for catchup_rho (49 starts are validation7's, with other draws)
 #   validation10: generator seed 29000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'
-#               (every start is validation5's, with other draws: each weekday has been used once)
+#               (every start is validation5's, with other draws: each weekday has been used once). On x2.5 the
+#               week from 2012-06-30 has no feasible dispatch in 6 draws: it is skipped, and 12-22 is the 50th
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
-# Every generator run, as "SET FLAG...": the one list of the sets (validation3 takes two runs, around 2012-02-29).
+# Every generator run, as "SET[@GRID] FLAG...": the one list of the sets (validation3 takes two runs, around
+# 2012-02-29); a run with @GRID is made for that grid only.
 runs=(
   "train --seed 10000 --start 2012-01-02 --weeks 50"
   "validation --seed 20000 --start 2012-01-05 --weeks 20 --every 18"
@@ -39,11 +41,14 @@ runs=(
   "validation7 --seed 26000 --start 2012-01-10 --weeks 50 --every 7"
   "validation8 --seed 27000 --start 2012-01-12 --weeks 50 --every 7"
   "validation9 --seed 28000 --start 2012-01-03 --weeks 50 --every 7"
-  "validation10 --seed 29000 --start 2012-01-07 --weeks 50 --every 7"
+  "validation10@l2rpn_neurips_2020_track2/x1 --seed 29000 --start 2012-01-07 --weeks 50 --every 7"
+  "validation10@l2rpn_neurips_2020_track1 --seed 29000 --start 2012-01-07 --weeks 50 --every 7"
+  "validation10@l2rpn_neurips_2020_track2/x2.5 --seed 29000 --start 2012-01-07 --weeks 25 --every 7"
+  "validation10@l2rpn_neurips_2020_track2/x2.5 --seed 29000 --start 2012-07-07 --weeks 25 --every 7"
 )
 sets=(all)
 for run in "${runs[@]}"; do
-  set=${run%% *}
+  set=${run%% *}; set=${set%@*}
   [[ " ${sets[*]} " == *" $set "* ]] || sets+=("$set")
 done
 
@@ -59,7 +64,9 @@ python=${PYTHON:-.venv/bin/python}
 make_set() {  # make_set GRID SET: the set's runs, into data/weeks/<grid with / as _>_<set>
   local run flags
   for run in "${runs[@]}"; do
-    [ "${run%% *}" = "$2" ] || continue
+    local head=${run%% *}
+    [ "${head%@*}" = "$2" ] || continue
+    [ "$head" = "${head%@*}" ] || [ "${head#*@}" = "$1" ] || continue
     read -ra flags <<< "${run#* }"
     "$python" -m training.generate --env "$1" "${flags[@]}" --out "data/weeks/${1//\//_}_$2"
   done

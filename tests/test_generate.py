@@ -217,6 +217,17 @@ def test_an_infeasible_dispatch_draws_the_week_again(monkeypatch, tmp_path):
     assert calls[0] == generate_env.week_seeds(20000, monday, 0) and len({json.dumps(c) for c in calls}) == 3
 
 
+def test_a_week_infeasible_in_every_draw_is_an_error_naming_it(monkeypatch, tmp_path, capsys):
+    def make_week(ready, grid, start, seeds, run, dest):
+        raise generate_venv.DispatchInfeasible("no solution")
+
+    monkeypatch.setattr(generate, "make_week", make_week)
+    with pytest.raises(generate_venv.GeneratorError, match=f"2012-06-30 in {generate.REDRAWS + 1} draws"):
+        generate.redrawn(None, None, 29000, dt.date(2012, 6, 30), 0, tmp_path / "run", tmp_path / "week")
+    told = capsys.readouterr().err.splitlines()  # one line per draw again, the last of them REDRAWS of REDRAWS
+    assert len(told) == generate.REDRAWS and told[-1].endswith(f"({generate.REDRAWS} of {generate.REDRAWS})")
+
+
 def test_planned_weeks_follow_start_every_and_scenarios(tmp_path):
     args = generate.build_parser().parse_args(
         ["--env", "l2rpn_neurips_2020_track1", "--start", "2012-01-05", "--weeks", "3", "--every", "18",

@@ -47,6 +47,9 @@ def run(script: str, args: list[str], python: Path, **env: str) -> subprocess.Co
     )
 
 
+GRIDS = ["l2rpn_neurips_2020_track2/x1", "l2rpn_neurips_2020_track2/x2.5"]
+
+
 def calls(path: Path) -> list[list[str]]:
     return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
@@ -68,6 +71,15 @@ def test_generate_weeks_issues_each_sets_runs_and_refuses_an_unknown_set(stub: t
     assert made == [  # validation first, then training
         ("20000", "data/weeks/l2rpn_neurips_2020_track1_validation"),
         ("10000", "data/weeks/l2rpn_neurips_2020_track1_train"),
+    ]
+    log.unlink()
+    done = run("generate_weeks.sh", ["validation10", *GRIDS], python)
+    assert done.returncode == 0, done.stderr
+    made = [(c[c.index("--env") + 1], c[c.index("--start") + 1], c[c.index("--weeks") + 1]) for c in calls(log)]
+    assert made == [  # a run named for one grid is made for that grid only: x2.5 skips 2012-06-30
+        ("l2rpn_neurips_2020_track2/x1", "2012-01-07", "50"),
+        ("l2rpn_neurips_2020_track2/x2.5", "2012-01-07", "25"),
+        ("l2rpn_neurips_2020_track2/x2.5", "2012-07-07", "25"),
     ]
     log.unlink()
     done = run("generate_weeks.sh", ["validation99"], python)

@@ -187,7 +187,8 @@ def redrawn(ready: Ready, grid: Grid, seed: int, start: dt.date, k: int, run: Pa
             make_week(ready, grid, start, seeds, run, dest)
             return seeds, redraw
         except DispatchInfeasible as exc:
-            print(f"{exc}: drawing the week again ({redraw + 1} of {REDRAWS})", file=sys.stderr)
+            if redraw < REDRAWS:
+                print(f"{exc}: drawing the week again ({redraw + 1} of {REDRAWS})", file=sys.stderr)
     raise GeneratorError(f"no feasible dispatch for the week from {start} in {REDRAWS + 1} draws")
 
 
