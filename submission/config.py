@@ -89,12 +89,6 @@ SCHEMA: dict[str, Key] = {
     "hidden": Key(None, _list_of(_positive_int, "positive integers"), "hidden layer widths"),
     "k": Key(None, _integer(0, 100_000, none=True), "size of the action set (null: the whole table)"),
     "rho_threshold": Key(0.95, _number(0.0, 10.0), "act when max rho reaches this (0: at every step)"),
-    "hold_rho": Key(
-        None,
-        _number(0.0, 10.0, none=True),
-        "loadings from rho_threshold up to this, nothing due: no search while do-nothing stays below this on the "
-        "outlook of the next 3 hours",
-    ),
     "revert_rho": Key(0.8, _number(0.0, 10.0), "revert topology / unwind redispatch below this max rho"),
     "maintenance_horizon": Key(12, _integer(0, 10_000), "anticipate maintenance due within this many steps"),
     "redispatch": Key(False, _boolean, "shift generation on top of the best topology when it is not enough"),

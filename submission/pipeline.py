@@ -10,7 +10,7 @@ through the same stages. Data goes one way: no stage calls back into an earlier 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,7 +29,6 @@ class Settings:
 
     k: int
     rho_threshold: float
-    hold_rho: float | None
     revert_rho: float
     maintenance_horizon: int
     redispatch: bool
@@ -51,8 +50,8 @@ class Settings:
 
         return cls(
             table_size if config["k"] is None else int(config["k"]), float(config["rho_threshold"]),
-            maybe("hold_rho", float), float(config["revert_rho"]), int(config["maintenance_horizon"]),
-            bool(config["redispatch"]), int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
+            float(config["revert_rho"]), int(config["maintenance_horizon"]), bool(config["redispatch"]),
+            int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
             maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
             maybe("guard_remedy", float),
@@ -83,8 +82,6 @@ LOSS_TOLERANCE = 1e-3
 OUTLOOK_DAY = 288
 #: the steps ahead (1, 2 and 3 hours) on whose outlook a loaded quiet step's loss-lowering move must hold
 OUTLOOK_STEPS = (12, 24, 36)
-#: ``hold_rho``: do-nothing is screened on the outlook of every this many steps, up to the last of OUTLOOK_STEPS
-HOLD_STEPS = 3
 #: the guard screens shifts under the losses whose max rho is within this of ``guard_limit`` or above
 GUARD_BAND = 0.15
 #: a guard shift may leave a watched loss this much above do-nothing's (or the limit) and still qualify
@@ -170,32 +167,7 @@ class Pipeline:
         now = int(obs.current_step)
         self.history[now] = (schedule, np.asarray(obs.load_p, np.float64), np.asarray(obs.load_q, np.float64))
         self.history.pop(now - OUTLOOK_DAY - 1, None)
-        if not quiet and s.hold_rho is not None and not due:
-            quiet = self._holds(obs, simulated, next_dispatch)
         return Step(obs, due, next_dispatch, simulated, float(scored.losses[0]), quiet, move, value)
-
-    def _holds(self, obs: Any, simulated: float | None, next_dispatch: np.ndarray | None) -> bool:
-        """``hold_rho``: a step that needs action only for loadings below ``hold_rho`` (max rho now and
-        do-nothing's simulated risk at t+1) is left to the quiet rules when do-nothing's screened max rho also
-        stays below ``hold_rho`` on the :meth:`outlook` of every :data:`HOLD_STEPS`-th step up to the last of
-        :data:`OUTLOOK_STEPS` (the protections trip nothing below 1.0). False without the outlook, the screen or
-        rows."""
-        s, screen, rho = self.settings, getattr(self.scorer, "screen", None), np.asarray(obs.rho, dtype=np.float64)
-        if simulated is None or not simulated < s.hold_rho or not np.all(np.isfinite(rho)) or screen is None:
-            return False
-        if rho.max(initial=0.0) >= s.hold_rho:
-            return False
-        outlook = self.outlook(obs, range(HOLD_STEPS, OUTLOOK_STEPS[-1] + 1, HOLD_STEPS))
-        if outlook is None:
-            return False
-        for injections in outlook:
-            if self._rows_spent():
-                return False
-            result = screen.score(obs, [self.do_nothing], next_dispatch=next_dispatch, injections=injections)
-            self._count(int(result.n_rows))
-            if not (bool(result.supported[0]) and float(result.risk[0]) < s.hold_rho):
-                return False
-        return True
 
     # -- a quiet step: reconnect, revert, unwind, lower the losses ---------------------------------------------------
     def quiet_step(self, step: Step) -> SearchResult | None:
@@ -402,16 +374,14 @@ class Pipeline:
             candidates = reverts + candidates
         return self._confirm(step, candidates, below, keep=keep).best
 
-    def outlook(
-        self, obs: Any, steps: Sequence[int] = OUTLOOK_STEPS
-    ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
-        """The injections (generator schedules, load p, load q) expected ``steps`` steps ahead: the current ones
-        plus how they moved over the same steps a day (:data:`OUTLOOK_DAY`) before, schedules kept within [0, pmax];
-        None until the agent has seen that day (never the chronics' future)."""
+    def outlook(self, obs: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+        """The injections (generator schedules, load p, load q) expected :data:`OUTLOOK_STEPS` steps ahead: the
+        current ones plus how they moved over the same steps a day (:data:`OUTLOOK_DAY`) before, schedules kept
+        within [0, pmax]; None until the agent has seen that day (never the chronics' future)."""
         now, seen = int(obs.current_step), self.history
         if any(now - t not in seen for t in (0, OUTLOOK_DAY)):
             return None
-        then = [seen.get(now - OUTLOOK_DAY + ahead) for ahead in steps]
+        then = [seen.get(now - OUTLOOK_DAY + ahead) for ahead in OUTLOOK_STEPS]
         if any(t is None for t in then):
             return None
         return [day_ahead(seen[now], seen[now - OUTLOOK_DAY], t, self.space.gen_pmax) for t in then]

@@ -2,7 +2,6 @@
 
 import builtins
 import logging
-from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,7 +11,7 @@ from helpers import MODELS, ROOT, env
 from benchmarks import outlook_error
 from submission import screen as screen_module
 from submission.loader import load_agent
-from submission.pipeline import HOLD_STEPS, OUTLOOK_DAY, OUTLOOK_STEPS, day_ahead
+from submission.pipeline import OUTLOOK_DAY, OUTLOOK_STEPS, day_ahead
 from submission.rules import reverts, table_candidates, table_label
 from submission.screen import ScreenResult
 
@@ -300,45 +299,3 @@ def test_the_outlook_benchmark_scores_persistence_and_the_outlook_on_a_committed
     now, before, then = (np.array([5.0, 1.0]),) * 3, (np.array([4.0, 2.0]),) * 3, (np.array([9.0, 0.0]),) * 3
     gen, load_p, _ = day_ahead(now, before, then, np.array([8.0, 8.0]))
     assert gen.tolist() == [8.0, 0.0] and load_p.tolist() == [10.0, -1.0]  # schedules within [0, pmax] only
-
-
-def test_hold_rho_leaves_a_loaded_step_alone_only_while_do_nothing_stays_below_it_on_the_outlook():
-    e = env(CASE14)
-    e.set_id(0)
-    history = [e.reset(seed=10004)]
-    for _ in range(OUTLOOK_DAY):  # do-nothing's trajectory, played by the agent on quiet settings
-        history.append(e.step(e.action_space({}))[0])
-    now = history[OUTLOOK_DAY]
-    steps = range(HOLD_STEPS, OUTLOOK_STEPS[-1] + 1, HOLD_STEPS)
-
-    def ahead(scale):  # do-nothing's max rho on the outlook, from the observations themselves
-        seen = [(o.gen_p - o.actual_dispatch, o.load_p, o.load_q) for o in history]
-        risks = []
-        for a in steps:
-            then = [x * scale for x in seen[a]]
-            gen, p, q = (x + t - b for x, t, b in zip(seen[OUTLOOK_DAY], then, seen[0], strict=True))
-            injections = (np.clip(gen, 0.0, e.action_space.gen_pmax), p, q)
-            risks.append(float(agent.screen.score(now, [e.action_space({})], injections=injections).risk[0]))
-        return max(risks)
-
-    def played(hold_rho, scale=1.0):
-        agent = load_agent(e.action_space, MODELS / CASE14, {"screen": True, "rho_threshold": 5.0, "revert_rho": 5.0})
-        agent.reset(history[0])
-        for obs in history[:OUTLOOK_DAY]:
-            agent.act(obs, 0.0, False)
-        for a in steps:  # the day before the steps ahead, doctored by ``scale``
-            agent.pipeline.history[a] = tuple(x * scale for x in agent.pipeline.history[a])
-        agent.pipeline.settings = replace(agent.pipeline.settings, rho_threshold=0.5, hold_rho=hold_rho)
-        agent.act(now, 0.0, False)
-        return agent, agent.n_searches, agent.step_records[-1]
-
-    agent, searched, _ = played(None)
-    assert float(now.rho.max()) > 0.5 and searched == 1  # loaded above the threshold: searched
-    agent, searched, record = played(5.0)
-    assert searched == 0 and record["label"] == "do-nothing"  # every outlook step below 5.0: left alone
-    assert record["n_screened"] >= len(steps) + 1  # do-nothing's row, then one per outlook step
-    base, raised = ahead(1.0), ahead(1.3)
-    below = max(float(now.rho.max()), base) + 1e-3
-    assert raised > below  # loads a day before the steps ahead raised: the outlook crosses the hold
-    assert played(below)[1] == 0 and played(below, scale=1.3)[1] == 1
-    assert played(float(now.rho.max()) - 1e-3)[1] == 1  # loaded above hold_rho now: searched
