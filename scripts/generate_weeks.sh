@@ -23,6 +23,8 @@
 #   validation10: generator seed 29000, 50 more, one every 7 days from Saturday 2012-01-07 (to 12-15); not in 'all'
 #               (every start is validation5's, with other draws: each weekday has been used once). On x2.5 the
 #               week from 2012-06-30 has no feasible dispatch in 6 draws: it is skipped, and 12-22 is the 50th
+#   validation11: generator seed 30000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14); not in 'all'
+#               (every start is validation4's, with other draws)
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -45,6 +47,7 @@ runs=(
   "validation10@l2rpn_neurips_2020_track1 --seed 29000 --start 2012-01-07 --weeks 50 --every 7"
   "validation10@l2rpn_neurips_2020_track2/x2.5 --seed 29000 --start 2012-01-07 --weeks 25 --every 7"
   "validation10@l2rpn_neurips_2020_track2/x2.5 --seed 29000 --start 2012-07-07 --weeks 25 --every 7"
+  "validation11 --seed 30000 --start 2012-01-06 --weeks 50 --every 7"
 )
 sets=(all)
 for run in "${runs[@]}"; do
