@@ -24,7 +24,7 @@
 #               (every start is validation5's, with other draws: each weekday has been used once). On x2.5 the
 #               week from 2012-06-30 has no feasible dispatch in 6 draws: it is skipped, and 12-22 is the 50th
 #   validation11: generator seed 30000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14); not in 'all'
-#               (every start is validation4's, with other draws)
+#               (every start is validation4's, with other draws). Used once, for sufficient_rho
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."

@@ -109,12 +109,6 @@ SCHEMA: dict[str, Key] = {
         "screen on, quiet step: play a top-K topology lowering losses >= this (MW); at or above revert_rho, also a "
         "revert, and max rho must not rise, next step nor on the outlook of the next hours",
     ),
-    "sufficient_rho": Key(
-        None,
-        _number(0.0, 10.0, none=True),
-        "a step needing action below the overflow (max rho now and do-nothing's next below 1.0): the lowest-loss "
-        "candidate below this max rho wins, not the lowest max rho",
-    ),
     "shift_confirm": Key(
         None, _integer(1, 100_000, none=True), "dispatch running: shifts ranked approximately, this many confirmed"
     ),

@@ -37,7 +37,6 @@ class Settings:
     loss_margin: float
     revert_loss_margin: float | None
     loss_topology_gain: float | None
-    sufficient_rho: float | None
     shift_confirm: int | None
     guard_limit: float | None
     guard_rho: float
@@ -53,8 +52,7 @@ class Settings:
             table_size if config["k"] is None else int(config["k"]), float(config["rho_threshold"]),
             float(config["revert_rho"]), int(config["maintenance_horizon"]), bool(config["redispatch"]),
             int(config["confirm"]), maybe("widen_rho", float), float(config["loss_margin"]),
-            maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("sufficient_rho", float),
-            maybe("shift_confirm", int),
+            maybe("revert_loss_margin", float), maybe("loss_topology_gain", float), maybe("shift_confirm", int),
             maybe("guard_limit", float), float(config["guard_rho"]), float(config["guard_gain"]),
             maybe("guard_remedy", float),
         )  # fmt: skip
@@ -80,9 +78,6 @@ class Step:
 
 #: above the revert threshold, a loss-lowering move's simulated max rho may exceed do-nothing's screened one by this
 LOSS_TOLERANCE = 1e-3
-#: a step loaded below this max rho, now and after do-nothing, is one ``sufficient_rho`` applies to: no line over
-#: its limit, none whose protection counts
-OVERFLOW = 1.0
 #: the outlook's day in steps: a later step's injections are the current ones plus how they moved a day before
 OUTLOOK_DAY = 288
 #: the steps ahead (1, 2 and 3 hours) on whose outlook a loaded quiet step's loss-lowering move must hold
@@ -426,9 +421,6 @@ class Pipeline:
         n_top, at_once = len(first), s.widen_rho is not None and s.widen_rho <= 0
         if at_once:  # the whole table at once
             first += self._table_candidates(obs, ranking[s.k :])
-        found = self._sufficient(step, first)
-        if found is not None:
-            return found
         found = self._confirm(step, first, step.do_nothing, first_k=n_top).best
         widen = not at_once and s.widen_rho is not None and (found is None or found.risk >= s.widen_rho)
         if widen and s.k < len(ranking) and not self.evaluate.exhausted:  # the rest built only when needed
@@ -442,26 +434,6 @@ class Pipeline:
             approximate = lost or s.shift_confirm is not None
             found = self._shifts(step, base, s.shift_confirm if ranked_only else s.n_confirm, approximate)
         return found
-
-    def _sufficient(self, step: Step, candidates: list[Candidate]) -> SearchResult | None:
-        """With ``sufficient_rho``, on a step loaded below :data:`OVERFLOW` (max rho now and do-nothing's confirmed
-        risk): the candidates screened below the bar (``sufficient_rho``, or do-nothing's risk when lower), the
-        ``confirm`` of them with the lowest screened losses simulated, the lowest-loss one confirmed below the bar
-        played (the score pays for losses; a lower max rho than enough buys nothing this step). None: the step is
-        not one, or no candidate is confirmed below the bar (the search then runs as without it)."""
-        s, obs = self.settings, step.obs
-        rho = np.asarray(obs.rho, dtype=np.float64)
-        mild = step.do_nothing is not None and step.do_nothing < OVERFLOW and np.all(np.isfinite(rho))
-        if s.sufficient_rho is None or not mild or rho.max(initial=0.0) >= OVERFLOW:
-            return None
-        bar = min(s.sufficient_rho, step.do_nothing)
-
-        def keep(scored: Scored) -> np.ndarray:
-            ok = np.flatnonzero(np.isfinite(scored.risk) & (scored.risk < bar) & np.isfinite(scored.losses))
-            return ok[np.argsort(scored.losses[ok], kind="stable")][: s.n_confirm]
-
-        kept = self._confirm(step, candidates, bar, keep=keep, loss_margin=math.inf)
-        return kept.best
 
     def _shifts(self, step: Step, base: SearchResult, n_confirm: int, approximate: bool) -> SearchResult | None:
         """Every single shift on top of ``base`` scored, the best ``n_confirm`` and those the scorer cannot model
@@ -532,11 +504,9 @@ class Pipeline:
         keep: Callable[[Scored], np.ndarray] | None = None,
         n_confirm: int | None = None,
         approximate: bool = False,
-        loss_margin: float | None = None,
     ) -> Confirmed:
         """Score ``candidates``, keep what ``keep`` keeps of them (indices), confirm the best ``n_confirm`` (config
-        ``confirm``) and the unmodelled among the first ``first_k`` (:func:`~submission.search.confirm`); the
-        losses break ties within ``loss_margin`` of the lowest risk (default: config ``loss_margin``)."""
+        ``confirm``) and the unmodelled among the first ``first_k`` (:func:`~submission.search.confirm`)."""
         s = self.settings
         if not candidates or self.evaluate.exhausted:
             return Confirmed(None, np.full(len(candidates), math.inf), Scored.unknown(len(candidates)))
@@ -545,8 +515,7 @@ class Pipeline:
             kept = keep(scored)
             candidates, scored = [candidates[i] for i in kept], scored.subset(kept)
         n = s.n_confirm if n_confirm is None else n_confirm
-        margin = s.loss_margin if loss_margin is None else loss_margin
-        return confirm(step.obs, candidates, scored, self.evaluate, baseline, n, first_k, margin)
+        return confirm(step.obs, candidates, scored, self.evaluate, baseline, n, first_k, s.loss_margin)
 
     def _confirm_all(
         self, step: Step, candidates: list[Candidate], baseline: float, keep: Callable | None = None

@@ -9,7 +9,6 @@ import pytest
 from helpers import MODELS, ROOT, env
 
 from benchmarks import outlook_error
-from submission import pipeline as pipeline_module
 from submission import screen as screen_module
 from submission.loader import load_agent
 from submission.pipeline import OUTLOOK_DAY, OUTLOOK_STEPS, day_ahead
@@ -300,34 +299,3 @@ def test_the_outlook_benchmark_scores_persistence_and_the_outlook_on_a_committed
     now, before, then = (np.array([5.0, 1.0]),) * 3, (np.array([4.0, 2.0]),) * 3, (np.array([9.0, 0.0]),) * 3
     gen, load_p, _ = day_ahead(now, before, then, np.array([8.0, 8.0]))
     assert gen.tolist() == [8.0, 0.0] and load_p.tolist() == [10.0, -1.0]  # schedules within [0, pmax] only
-
-
-def test_sufficient_rho_plays_the_lowest_loss_candidate_safe_enough_below_the_overflow(monkeypatch):
-    e = env(CASE14)
-    e.set_id(0)
-    obs = e.reset(seed=10004)
-    now = float(obs.rho.max())
-    assert now < pipeline_module.OVERFLOW
-
-    def played(sufficient_rho):
-        config = {"screen": True, "rho_threshold": now - 0.05, "sufficient_rho": sufficient_rho}
-        agent = load_agent(e.action_space, MODELS / CASE14, config)
-        agent.reset(obs)
-        agent.act(obs, 0.0, False)
-        return agent, agent.step_records[-1]
-
-    agent, lowest = played(None)
-    assert agent.n_searches == 1 and lowest["label"].startswith("table:")  # loaded above the threshold: searched
-    table = agent.table
-    scored = agent.screen.score(obs, [e.action_space({}), *table], [None, *range(len(table))])
-    risk, losses = np.asarray(scored.risk[1:]), np.asarray(scored.losses[1:])
-    assert lowest["label"] == table_label(int(np.nanargmin(np.where(np.isfinite(risk), risk, np.inf))))
-    bar = float(np.sort(risk[np.isfinite(risk)])[5])  # a bar that five candidates clear, the lowest-rho among them
-    enough = np.flatnonzero(np.isfinite(risk) & (risk < min(bar, float(scored.risk[0]))))
-    cheapest = int(enough[np.argmin(losses[enough])])
-    assert losses[cheapest] < losses[int(lowest["label"].split(":")[1])]  # the bar changes the choice
-    agent, record = played(bar)
-    assert record["label"] == table_label(cheapest) and record["risk_after"] < bar
-    assert agent.evaluate.n_simulate <= 1 + agent.settings.n_confirm  # do-nothing, then the lowest-loss few
-    monkeypatch.setattr(pipeline_module, "OVERFLOW", now - 1e-3)  # loaded past the overflow: searched as without
-    assert played(bar)[1]["label"] == lowest["label"]
