@@ -25,6 +25,8 @@
 #               week from 2012-06-30 has no feasible dispatch in 6 draws: it is skipped, and 12-22 is the 50th
 #   validation11: generator seed 30000, 50 more, one every 7 days from Friday 2012-01-06 (to 12-14); not in 'all'
 #               (every start is validation4's, with other draws). Used once, for sufficient_rho
+#   validation12: generator seed 31000, 50 more, one every 7 days from Sunday 2012-01-08 (to 12-16); not in 'all'
+#               (every start is validation6's, with other draws): sufficient_rho's second look
 # Usage: bash scripts/generate_weeks.sh [SET|all] [GRID ...]   (default: all = validation + train, every grid)
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -48,6 +50,7 @@ runs=(
   "validation10@l2rpn_neurips_2020_track2/x2.5 --seed 29000 --start 2012-01-07 --weeks 25 --every 7"
   "validation10@l2rpn_neurips_2020_track2/x2.5 --seed 29000 --start 2012-07-07 --weeks 25 --every 7"
   "validation11 --seed 30000 --start 2012-01-06 --weeks 50 --every 7"
+  "validation12 --seed 31000 --start 2012-01-08 --weeks 50 --every 7"
 )
 sets=(all)
 for run in "${runs[@]}"; do
